@@ -1,0 +1,15 @@
+"""jaxdem: differentiable discrete element method for geomechanics, in JAX."""
+
+__version__ = "0.1.0"
+
+from .contact import ContactModel as ContactModel, Hertz as Hertz, LinearCoulomb as LinearCoulomb
+from .contact import LinearSpringDashpot as LinearSpringDashpot, Mindlin as Mindlin
+from .energy import energies as energies
+from .errors import SimulationError as SimulationError
+from .materials import Materials as Materials
+from .neighbours import NeighbourSearch as NeighbourSearch
+from .simulate import SimState as SimState, System as System, Trajectory as Trajectory
+from .simulate import init as init, rollout as rollout, run as run, step as step
+from .state import Planes as Planes, State as State, box_walls as box_walls, overlaps as overlaps
+from .timestep import critical_step as critical_step, hertz_contact_time as hertz_contact_time
+from .timestep import rayleigh_step as rayleigh_step, recommended_step as recommended_step, stable_step as stable_step

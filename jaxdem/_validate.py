@@ -1,0 +1,39 @@
+"""Host-side input validation with messages that name the parameter.
+
+Checks run only on concrete values: inside ``jit``/``grad`` the same
+constructors receive tracers and the checks are skipped (the values were
+checked when the concrete objects were first built).
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import jax
+
+
+def is_concrete(x) -> bool:
+    return not isinstance(x, jax.core.Tracer)
+
+
+def require(name: str, value, ok, allowed: str) -> None:
+    """Raise ``ValueError`` if ``ok(value)`` is false anywhere.
+
+    Args:
+      name: the parameter as the user spells it, e.g. ``"Material.poisson"``.
+      value: array-like to check (skipped if it is a tracer).
+      ok: vectorised predicate on a NumPy array.
+      allowed: human description of the admissible set, e.g. ``"in (-1, 0.5)"``.
+    """
+    if not is_concrete(value):
+        return
+    arr = np.asarray(value)
+    good = np.asarray(ok(arr), dtype=bool)
+    if not np.all(good):
+        bad = arr[~good] if arr.ndim else arr
+        where = "" if arr.ndim == 0 else f" at index {np.argwhere(~good)[0].tolist()}"
+        first = np.ravel(bad)[0]
+        raise ValueError(f"{name} must be {allowed}; got {first!r}{where}")
+
+
+def require_finite(name: str, value) -> None:
+    require(name, value, np.isfinite, "finite (no NaN or inf)")

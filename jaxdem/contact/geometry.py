@@ -1,0 +1,84 @@
+"""Geometry and kinematics of one contact, as seen from body i.
+
+Every contact law in :mod:`jaxdem.contact` reads a :class:`Contact`; how it was
+made -- sphere against sphere, sphere against plane -- is decided here, so the
+laws are written once and serve particles and walls alike.
+
+Conventions (body i against body j):
+
+* ``normal`` n is the unit vector from i's centre towards j (for a wall: minus
+  the wall's inward normal);
+* ``overlap`` delta = R_i + R_j - |x_j - x_i| (sphere-sphere), R_i - s
+  (sphere-plane at distance s); in contact when delta > 0;
+* ``velocity`` is the velocity of i's surface relative to j's at the contact
+  point, v = (v_i - v_j) + w_i x (a_i n) + w_j x (a_j n), with a_i, a_j the
+  distances from the centres to the contact point; its normal part
+  v.n = d(delta)/dt is the approach rate;
+* ``arm`` a_i, so that the torque on i of a contact force F is a_i n x F.
+
+The contact point is the centre of the overlap lens,
+a_i = (d^2 + R_i^2 - R_j^2) / (2 d), which is R_i - delta/2 for equal spheres.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+
+class Contact(NamedTuple):
+    normal: Array  # (dim,) unit, from i towards j
+    overlap: Array  # () delta [m]
+    velocity: Array  # (dim,) relative surface velocity of i w.r.t. j at the contact point
+    arm: Array  # () distance from i's centre to the contact point [m]
+    radius: Array  # () effective radius R*
+    mass: Array  # () effective mass m*
+    active: Array  # () bool: a real body pair that overlaps
+
+
+def cross(a: Array, b: Array) -> Array:
+    """a x b for 3-vectors; for 2D, a and b are in-plane and the result is (1,)."""
+    if a.shape[-1] == 3:
+        return jnp.cross(a, b)
+    return (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])[..., None]
+
+
+def spin_cross(w: Array, r: Array) -> Array:
+    """w x r where w is (3,) in 3D or (1,) (about the out-of-plane axis) in 2D."""
+    if r.shape[-1] == 3:
+        return jnp.cross(w, r)
+    return w[..., 0:1] * jnp.stack([-r[..., 1], r[..., 0]], axis=-1)
+
+
+def _safe_norm(v: Array, valid: Array) -> Array:
+    r2 = jnp.sum(v * v, axis=-1)
+    return jnp.sqrt(jnp.where(valid, r2, 1.0))
+
+
+def sphere_sphere(xi, xj, vi, vj, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) -> Contact:
+    """Contact between spheres (disks) i and j; ``valid`` masks padding slots."""
+    dx = xj - xi
+    valid = valid & (jnp.sum(dx * dx, axis=-1) > 0)
+    dist = _safe_norm(dx, valid)
+    n = dx / dist[..., None]
+    overlap = ri + rj - dist
+    arm_i = (dist**2 + ri**2 - rj**2) / (2 * dist)
+    v = vi - vj
+    if rotation:
+        arm_j = dist - arm_i
+        v = v + spin_cross(wi, arm_i[..., None] * n) + spin_cross(wj, arm_j[..., None] * n)
+    active = valid & (overlap > 0)
+    return Contact(n, jnp.where(valid, overlap, 0.0), v, arm_i, ri * rj / (ri + rj), mi * mj / (mi + mj), active)
+
+
+def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation: bool = True) -> Contact:
+    """Contact between sphere i and an infinite plane (a rigid, non-rotating body)."""
+    s = jnp.sum((xi - point) * wall_normal, axis=-1)
+    n = -wall_normal
+    overlap = ri - s
+    v = vi - wall_velocity
+    if rotation:
+        v = v + spin_cross(wi, s[..., None] * n)
+    return Contact(n, overlap, v, s, ri, mi, overlap > 0)

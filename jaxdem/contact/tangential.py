@@ -1,0 +1,146 @@
+"""Tangential contact laws: a history spring in series with a Coulomb slider.
+
+Both laws share one mechanism (:func:`spring_slider`) and differ only in the
+spring stiffness k_t and dashpot gamma_t:
+
+* :class:`LinearCoulomb` -- Cundall & Strack (1979): constant k_t, no dashpot
+  unless asked for;
+* :class:`Mindlin` -- Mindlin (1949) no-slip stiffness k_t = 8 G* sqrt(R* delta)
+  with LIGGGHTS' dashpot gamma_t = 2 sqrt(5/6) |beta| sqrt(k_t m*).
+
+History. Each contact stores the elastic shear displacement xi (a vector in
+the tangent plane). Every step:
+
+1. xi is rotated into the current tangent plane: projected, then rescaled to
+   its previous length (a rigid rotation of the contact frame leaves the
+   spring energy unchanged);
+2. xi <- xi + v_t dt, with v_t the tangential part of the relative surface
+   velocity (translation and both spins);
+3. if k_t |xi| > mu |F_n| the contact slides: xi is rescaled so that
+   k_t |xi| = mu |F_n| and F_t = -k_t xi (no dashpot while sliding);
+   otherwise F_t = -k_t xi - gamma_t v_t, and if the dashpot pushes |F_t|
+   above mu |F_n| the force (not the history) is capped there.
+
+Convention chosen deliberately: the history holds the *spring* part only.
+LIGGGHTS/LAMMPS instead fold the dashpot force into the history on slip,
+xi = -(F_t)/k_t; in prototypes that made the rebound spin of an oblique impact
+converge slowly with dt (2-7 % off at dt = 0.01 t_R) while the spring-only
+history converged to 0.05 % (``docs/design.md``). The contact's history is
+dropped (reset to zero) as soon as the overlap vanishes.
+
+References:
+  P. A. Cundall, O. D. L. Strack (1979) Geotechnique 29(1):47-65.
+  R. D. Mindlin (1949) J. Appl. Mech. 16:259-268.
+  O'Sullivan (2011) §3.7.
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from .._pytree import pytree_dataclass, static_field
+from ..materials import PairMaterial
+from .geometry import Contact
+from .normal import NormalForce, damping_ratio
+
+
+class TangentialForce(NamedTuple):
+    force: Array  # (dim,) tangential force on i [N]
+    history: Array  # (dim,) updated elastic shear displacement xi [m]
+    energy: Array  # () elastic energy of the tangential spring, k_t |xi|^2 / 2 [J]
+    spring_work: Array  # () work done on the spring this step, -F_spring . v_t dt [J]
+    damping_work: Array  # () work dissipated by the dashpot this step, -F_damp . v_t dt [J]
+
+
+def _norm(v: Array) -> Array:
+    r2 = jnp.sum(v * v, axis=-1)
+    safe = jnp.where(r2 > 0, r2, 1.0)
+    return jnp.where(r2 > 0, jnp.sqrt(safe), 0.0)
+
+
+def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: Array, normal: NormalForce, dt) -> TangentialForce:
+    """One step of the elastic-history spring + Coulomb slider (see module doc)."""
+    n = c.normal
+    v_t = c.velocity - jnp.sum(c.velocity * n, axis=-1, keepdims=True) * n
+    # 1. rotate the stored displacement into the current tangent plane
+    length = _norm(xi)
+    xi = xi - jnp.sum(xi * n, axis=-1, keepdims=True) * n
+    projected = _norm(xi)
+    xi = xi * jnp.where(projected > 0, length / jnp.where(projected > 0, projected, 1.0), 0.0)[..., None]
+    # 2. accumulate the relative tangential displacement
+    xi = xi + v_t * dt
+    # 3. Coulomb slider
+    k = k_t[..., None]
+    limit = friction * jnp.abs(normal.total)
+    spring = k_t * _norm(xi)
+    sliding = spring > limit
+    xi = xi * jnp.where(sliding, limit / jnp.where(sliding, spring, 1.0), 1.0)[..., None]
+    f_spring = -k * xi
+    f_damp = jnp.where(sliding[..., None], 0.0, -gamma_t[..., None] * v_t)
+    f_total = f_spring + f_damp
+    magnitude = _norm(f_total)
+    over = magnitude > limit
+    cap = jnp.where(over, limit / jnp.where(over, magnitude, 1.0), 1.0)[..., None]
+    f_spring, f_damp = f_spring * cap, f_damp * cap
+    active = c.active[..., None]
+    zero = jnp.zeros_like(xi)
+    return TangentialForce(
+        jnp.where(active, f_spring + f_damp, zero),
+        jnp.where(active, xi, zero),
+        jnp.where(c.active, 0.5 * k_t * jnp.sum(xi * xi, axis=-1), 0.0),
+        jnp.where(c.active, -jnp.sum(f_spring * v_t, axis=-1) * dt, 0.0),
+        jnp.where(c.active, -jnp.sum(f_damp * v_t, axis=-1) * dt, 0.0),
+    )
+
+
+@pytree_dataclass
+class LinearCoulomb:
+    """Linear tangential spring with a Coulomb slider (Cundall & Strack 1979).
+
+        F_t = -k_t xi (- gamma_t v_t),  |F_t| <= mu |F_n|,  k_t = ratio * k_n,
+
+    with k_n the normal law's tangent stiffness (the spring constant for a
+    linear normal law). With ``damped`` the dashpot is
+    gamma_t = 2 zeta sqrt(k_t m*), zeta from the restitution.
+
+    Attributes:
+      stiffness_ratio: k_t / k_n, an array leaf (2/7 gives equal normal and
+        tangential oscillation periods for a sphere).
+      damped: whether the tangential dashpot is present.
+    """
+
+    stiffness_ratio: Array = 2.0 / 7.0
+    damped: bool = static_field(default=False)
+
+    def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, xi: Array, dt) -> TangentialForce:
+        k_t = jnp.asarray(self.stiffness_ratio) * normal.stiffness
+        gamma = 2.0 * damping_ratio(mat.restitution) * jnp.sqrt(k_t * c.mass) if self.damped else jnp.zeros_like(k_t)
+        return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt)
+
+
+@pytree_dataclass
+class Mindlin:
+    """Mindlin no-slip tangential spring with history (LIGGGHTS ``tangential history``).
+
+        k_t = 8 G* sqrt(R* delta),   F_t = -k_t xi - gamma_t v_t,   |F_t| <= mu |F_n|
+        gamma_t = 2 sqrt(5/6) |beta| sqrt(k_t m*),  beta = ln e / sqrt(ln^2 e + pi^2)
+
+    Attributes:
+      damped: whether the tangential dashpot is present (LIGGGHTS: yes).
+    """
+
+    damped: bool = static_field(default=True)
+
+    def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, xi: Array, dt) -> TangentialForce:
+        delta = jnp.where(c.active, c.overlap, 1.0)
+        k_t = 8.0 * mat.shear * jnp.sqrt(c.radius * delta)  # finite off contact; outputs are masked
+        if self.damped:
+            log_e = jnp.log(mat.restitution)
+            beta = log_e / jnp.sqrt(log_e**2 + jnp.pi**2)
+            gamma = 2.0 * jnp.sqrt(5.0 / 6.0) * jnp.abs(beta) * jnp.sqrt(k_t * c.mass)
+        else:
+            gamma = jnp.zeros_like(k_t)
+        return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt)

@@ -1,0 +1,56 @@
+"""Energy bookkeeping: what is stored, what moved, what was dissipated.
+
+    kinetic (translational + rotational) + elastic (normal + tangential springs)
+    + gravitational + dissipated  =  initial total + boundary work
+
+The stored terms are functions of the current state: U_n is the exact
+potential of the normal spring (8/15 E* sqrt(R*) delta^{5/2} for Hertz,
+k delta^2 / 2 linear) and U_t = k_t |xi|^2 / 2. The dissipated terms are
+accumulated step by step in :class:`~jaxdem.simulate.Ledger` (``System(track_energy=True)``):
+
+* normal damping: sum of F_dashpot * d(delta)/dt * dt (with the end-of-contact
+  rule applied, the dashpot force is what the rule leaves);
+* tangential damping: -F_dashpot . v_t dt;
+* sliding = (work done on the tangential springs) - U_t. Besides Coulomb
+  sliding this includes the (small) energy that a Mindlin spring gains or
+  loses when k_t changes with the overlap at fixed xi -- the incremental
+  tangential law has no potential, a known property of the model.
+
+Particle pairs appear in both rows of the full neighbour list; their terms
+are halved.
+"""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+
+from .forces import interactions
+
+
+@jax.jit
+def energies(system, sim) -> dict:
+    """Energy terms [J] of a :class:`~jaxdem.simulate.SimState` (scalars)."""
+    state = sim.state
+    inter = interactions(system, state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    pc, wc = inter.particle, inter.wall
+    out = {
+        "kinetic_translational": 0.5 * jnp.sum(state.mass[:, None] * state.velocity**2),
+        "kinetic_rotational": 0.5 * jnp.sum(state.inertia[:, None] * state.angular_velocity**2) if system.model.needs_rotation else jnp.zeros(()),
+        "normal_elastic": 0.5 * jnp.sum(pc.normal_energy) + (0 if wc is None else jnp.sum(wc.normal_energy)),
+        "tangential_elastic": 0.5 * jnp.sum(pc.tangential_energy) + (0 if wc is None else jnp.sum(wc.tangential_energy)),
+        "gravitational": jnp.zeros(()) if system.gravity is None else -jnp.sum(
+            jnp.where(state.driven[:, None], 0.0, state.mass[:, None] * system.gravity * state.position)
+        ),
+    }
+    stored = sum(out.values())
+    if sim.ledger is not None:
+        led = sim.ledger
+        out["normal_damping"] = led.normal_damping
+        out["tangential_damping"] = led.tangential_damping
+        out["sliding"] = led.tangential_spring_work - out["tangential_elastic"]
+        out["boundary_work"] = led.boundary_work
+        out["total"] = stored + led.normal_damping + led.tangential_damping + out["sliding"] - led.boundary_work
+    else:
+        out["total"] = stored
+    return out

@@ -1,0 +1,32 @@
+"""Error flags set inside ``jit`` and raised by the host-side runner.
+
+A step never raises: it ORs bits into ``SimState.error`` and remembers the
+first step at which a bit was set (``SimState.error_step``). The runner checks
+the flags after every chunk; overflow is recovered from (reallocate, re-run
+the chunk), the others stop the run with :class:`SimulationError`.
+"""
+
+from __future__ import annotations
+
+NEIGHBOUR_OVERFLOW = 1 << 0  # a neighbour-list row or cell overflowed its capacity
+NON_FINITE = 1 << 1  # NaN or inf in positions or velocities
+EXCESSIVE_OVERLAP = 1 << 2  # an overlap exceeded MAX_OVERLAP_RATIO of the smaller radius
+
+_MESSAGES = {
+    NEIGHBOUR_OVERFLOW: "neighbour list overflowed its capacity",
+    NON_FINITE: "NaN or inf appeared in positions or velocities (unstable: reduce dt, see jaxdem.recommended_step)",
+    EXCESSIVE_OVERLAP: "an overlap exceeded half the smaller radius (dt too large for the impact speeds, or the material too soft)",
+}
+
+
+def describe(code: int) -> list[str]:
+    """The messages for the bits set in ``code``."""
+    return [msg for bit, msg in _MESSAGES.items() if code & bit]
+
+
+class SimulationError(RuntimeError):
+    """A run stopped on an error flag; ``step`` is the first step that set it."""
+
+    def __init__(self, code: int, step: int):
+        self.code, self.step = code, step
+        super().__init__(f"simulation stopped at step {step}: " + "; ".join(describe(code)))

@@ -1,0 +1,79 @@
+"""From state to forces: every contact of every particle, then the sums.
+
+One force evaluation gathers, for each particle i and each neighbour slot k,
+the pair (i, idx[i, k]); builds its :class:`~jaxdem.contact.geometry.Contact`;
+evaluates the contact model on the whole (N, K) array at once (the law is
+written for one pair and broadcasts); and sums over k. Walls are handled the
+same way on an (N, W) array. Nothing is scattered: the list is full, so the
+force on i is a row sum (Newton's third law holds because row j computes the
+mirror contact).
+"""
+
+from __future__ import annotations
+
+from typing import NamedTuple
+
+import jax.numpy as jnp
+from jax import Array
+
+from .contact.geometry import sphere_plane, sphere_sphere
+from .contact.model import ContactOutput
+from .state import State
+
+
+class Interactions(NamedTuple):
+    force: Array  # (N, dim) contact + body forces on each particle
+    torque: Array  # (N, rot) or (N, 0) without friction
+    history: Array  # (N, K, dim) updated tangential history of particle contacts
+    wall_history: Array | None  # (N, W, dim)
+    particle: ContactOutput  # per slot, (N, K, ...)
+    wall: ContactOutput | None  # per particle-wall pair, (N, W, ...)
+    wall_force: Array | None  # (W, dim) force exerted by the particles on each wall
+
+
+def particle_contacts(system, state: State, idx: Array, history: Array, dt) -> ContactOutput:
+    """Contact model on every (particle, neighbour slot) pair; (N, K, ...) outputs."""
+    n = state.count
+    rotation = system.model.needs_rotation
+    valid = idx < n
+    j = jnp.where(valid, idx, 0)
+    w = state.angular_velocity
+    c = sphere_sphere(
+        state.position[:, None], state.position[j], state.velocity[:, None], state.velocity[j], w[:, None], w[j],
+        state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j], valid, rotation,
+    )
+    mat = system.materials.pair(state.material[:, None], state.material[j])
+    return system.model(c, mat, history, dt)
+
+
+def wall_contacts(system, state: State, wall_history: Array, dt) -> ContactOutput:
+    """Contact model on every (particle, wall) pair; (N, W, ...) outputs."""
+    walls = state.walls
+    rotation = system.model.needs_rotation
+    c = sphere_plane(
+        state.position[:, None], state.velocity[:, None], state.angular_velocity[:, None], state.radius[:, None], state.mass[:, None],
+        walls.point[None], walls.normal[None], walls.velocity[None], rotation,
+    )
+    mat = system.materials.pair(state.material[:, None], walls.material[None, :])
+    return system.model(c, mat, wall_history, dt)
+
+
+def interactions(system, state: State, idx: Array, history: Array, wall_history: Array | None, dt) -> Interactions:
+    """All forces and torques on the particles at ``state``.
+
+    ``dt`` is the history increment: the step's dt, or 0 to evaluate forces
+    without advancing the tangential springs (initialisation, measurement).
+    """
+    pc = particle_contacts(system, state, idx, history, dt)
+    force = jnp.sum(pc.force, axis=1)
+    torque = jnp.sum(pc.torque, axis=1)
+    wc, wall_force = None, None
+    if state.walls is not None:
+        wc = wall_contacts(system, state, wall_history, dt)
+        force = force + jnp.sum(wc.force, axis=1)
+        torque = torque + jnp.sum(wc.torque, axis=1)
+        wall_force = -jnp.sum(wc.force, axis=0)
+        wall_history = wc.history
+    if system.gravity is not None:
+        force = force + state.mass[:, None] * system.gravity
+    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force)

@@ -1,0 +1,37 @@
+"""Velocity Verlet for translation and rotation (O'Sullivan 2011 §2.3, eqs. 2.7-2.11).
+
+    v(t + dt/2) = v(t) + dt/2 F(t)/m             (half kick)
+    x(t + dt)   = x(t) + dt v(t + dt/2)           (drift)
+    v(t + dt)   = v(t + dt/2) + dt/2 F(t + dt)/m  (half kick)
+
+and the same for the angular velocity of a sphere (w += dt/2 T/I; spheres
+and disks need no orientation). Forces that depend on velocity (dashpots)
+are evaluated with the half-step velocity, as in LIGGGHTS ``nve/sphere``.
+The scheme is second-order accurate and symplectic without damping; it is
+the book's central-difference (leapfrog) scheme written at whole steps.
+
+Driven particles keep their velocity and spin; walls translate with theirs.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+
+from .state import State
+
+
+def half_kick(state: State, dt, rotation: bool) -> State:
+    free = ~state.driven[:, None]
+    velocity = jnp.where(free, state.velocity + (0.5 * dt / state.mass)[:, None] * state.force, state.velocity)
+    if not rotation:
+        return state.replace(velocity=velocity)
+    spin = jnp.where(free, state.angular_velocity + (0.5 * dt / state.inertia)[:, None] * state.torque, state.angular_velocity)
+    return state.replace(velocity=velocity, angular_velocity=spin)
+
+
+def drift(state: State, dt, rotation: bool) -> State:
+    del rotation  # spheres need no orientation
+    state = state.replace(position=state.position + dt * state.velocity)
+    if state.walls is not None:
+        state = state.replace(walls=state.walls.replace(point=state.walls.point + dt * state.walls.velocity))
+    return state

@@ -1,0 +1,366 @@
+"""The time step and the runner.
+
+A step (velocity Verlet, O'Sullivan 2011 eqs. 2.7-2.11, in the form
+LIGGGHTS' ``nve/sphere`` uses) reads as its phases:
+
+1. half kick: v += dt/2 F/m, w += dt/2 T/I          (:mod:`jaxdem.integrate`)
+2. drift: x += dt v; moving walls advance
+3. neighbour list update (jax-md; rebuild inside jit when a particle moved
+   skin/2) and remap of the contact history on rebuild (:mod:`jaxdem.neighbours`)
+4. forces and torques at the new positions with the half-step velocities;
+   the tangential springs advance by v_t dt                 (:mod:`jaxdem.forces`)
+5. half kick with the new forces
+6. energy ledger (if tracked) and error flags
+
+``step`` is pure and jit-able; :func:`run` drives it in ``lax.scan`` chunks on
+the host, records every ``record_every`` steps, checks the error flags after
+each chunk, and on neighbour-list overflow reallocates and re-runs the chunk.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import logging
+from functools import partial
+from typing import Any, Callable, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from . import neighbours as nl
+from ._pytree import pytree_dataclass, static_field
+from .contact.model import ContactModel
+from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, SimulationError, describe
+from .forces import Interactions, interactions
+from .integrate import drift, half_kick
+from .materials import Materials
+from .state import State, overlaps
+from .timestep import check_step
+
+log = logging.getLogger("jaxdem")
+
+#: a contact whose overlap exceeds this fraction of the smaller radius raises an error
+MAX_OVERLAP_RATIO = 0.5
+
+
+@pytree_dataclass
+class System:
+    """Everything about a scene that is not its state: laws, materials, dt, gravity.
+
+    All numbers are array leaves (``jax.grad`` reaches E, mu, e, dt, g ...);
+    ``gravity=None`` and ``track_energy=False`` compile none of their code.
+
+    Attributes:
+      model: the contact model, e.g. ``ContactModel(Hertz(), Mindlin())``.
+      materials: material table.
+      dt: time step [s].
+      gravity: (dim,) acceleration [m/s^2] or ``None``.
+      track_energy: accumulate the work of dashpots, sliding and boundaries.
+    """
+
+    model: ContactModel
+    materials: Materials
+    dt: Array
+    gravity: Array | None = None
+    track_energy: bool = static_field(default=False)
+
+
+@pytree_dataclass
+class Ledger:
+    """Cumulative work [J] since the start of the run (all scalars)."""
+
+    normal_damping: Array  # dissipated by normal dashpots
+    tangential_damping: Array  # dissipated by tangential dashpots
+    tangential_spring_work: Array  # done on the tangential springs (stored + slid)
+    boundary_work: Array  # done on the particles by moving walls and driven particles
+
+    @classmethod
+    def zero(cls, dtype=float) -> "Ledger":
+        z = jnp.zeros((), dtype)
+        return cls(z, z, z, z)
+
+
+@pytree_dataclass
+class SimState:
+    """The carry of the time loop."""
+
+    state: State
+    neighbours: Any  # jax_md.partition.NeighborList or neighbours.AllPairs
+    history: Array  # (N, K, dim) tangential history per neighbour slot
+    wall_history: Array | None  # (N, W, dim)
+    wall_force: Array | None  # (W, dim) force of the particles on each wall
+    time: Array
+    step: Array
+    ledger: Ledger | None
+    error: Array  # int32 bit set of jaxdem.errors codes
+    error_step: Array  # first step at which an error bit was set (-1: none)
+    search: nl.NeighbourSearch | None = static_field(default=None)  # host-side builder, for reallocation
+
+
+def init(system: System, state: State, search: nl.NeighbourSearch | None = None, check: bool = True) -> SimState:
+    """Allocate the neighbour list and contact history and evaluate the initial forces.
+
+    Validates the state and refuses a dt above the stable limit
+    (:func:`jaxdem.timestep.check_step`); reports initial overlaps in the log.
+    """
+    if check:
+        state.validate()
+        system.materials.validate()
+        check_step(float(system.dt), system, state)
+        count, worst = overlaps(state)
+        if count:
+            log.warning("initial state has %d overlapping pairs; largest overlap delta/R = %.3g", count, worst)
+    if search is None:
+        search = nl.NeighbourSearch.for_particles(state.position, state.radius)
+    nbrs = search.allocate(state.position)
+    dim = state.dim
+    history = jnp.zeros(nbrs.idx.shape + (dim,), state.position.dtype)
+    wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, dim), state.position.dtype)
+    sim = SimState(
+        state, nbrs, history, wall_history, None, jnp.zeros((), state.position.dtype), jnp.zeros((), jnp.int32),
+        Ledger.zero(state.position.dtype) if system.track_energy else None, jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
+        search,
+    )
+    return _refresh(system, sim)
+
+
+@jax.jit
+def _refresh(system: System, sim: SimState) -> SimState:
+    """Recompute forces at the current state without advancing the history."""
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    state = sim.state.replace(force=inter.force, torque=_torque(system, sim.state, inter))
+    return sim.replace(state=state, wall_force=inter.wall_force)
+
+
+def _torque(system, state, inter: Interactions):
+    return inter.torque if system.model.needs_rotation else state.torque
+
+
+def step(system: System, sim: SimState) -> SimState:
+    """Advance one time step (pure; see the module docstring for the phases)."""
+    dt = system.dt
+    rotation = system.model.needs_rotation
+    state = half_kick(sim.state, dt, rotation)
+    state = drift(state, dt, rotation)
+    nbrs, history = nl.update(sim.neighbours, state.position, sim.history)
+    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt)
+    state = state.replace(force=inter.force, torque=_torque(system, state, inter))
+    ledger = sim.ledger
+    if system.track_energy:
+        ledger = _account(ledger, state, inter, dt)
+    state = half_kick(state, dt, rotation)
+    error = _errors(state, nbrs, inter)
+    first = (sim.error == 0) & (error != 0)
+    return SimState(
+        state, nbrs, inter.history, inter.wall_history, inter.wall_force, sim.time + dt, sim.step + 1, ledger,
+        sim.error | error, jnp.where(first, sim.step + 1, sim.error_step), sim.search,
+    )
+
+
+def _account(ledger: Ledger, state: State, inter: Interactions, dt) -> Ledger:
+    """Add this step's dissipated and boundary work (particle pairs appear twice in a full list)."""
+    pc, wc = inter.particle, inter.wall
+    nd = 0.5 * jnp.sum(pc.normal_damping_work)
+    td = 0.5 * jnp.sum(pc.tangential_damping_work)
+    ts = 0.5 * jnp.sum(pc.tangential_spring_work)
+    bw = jnp.zeros((), nd.dtype)
+    if wc is not None:
+        nd, td, ts = nd + jnp.sum(wc.normal_damping_work), td + jnp.sum(wc.tangential_damping_work), ts + jnp.sum(wc.tangential_spring_work)
+        bw = bw + dt * jnp.sum(wc.force * state.walls.velocity[None], axis=(0, 1, 2))
+    contact_force = jnp.sum(pc.force, axis=1) + (0 if wc is None else jnp.sum(wc.force, axis=1))
+    bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], contact_force * state.velocity, 0.0))
+    return Ledger(ledger.normal_damping + nd, ledger.tangential_damping + td, ledger.tangential_spring_work + ts, ledger.boundary_work + bw)
+
+
+def _errors(state: State, nbrs, inter: Interactions) -> Array:
+    finite = jnp.all(jnp.isfinite(state.position)) & jnp.all(jnp.isfinite(state.velocity)) & jnp.all(jnp.isfinite(state.angular_velocity))
+    r = state.radius
+    rj = r[jnp.where(nbrs.idx < state.count, nbrs.idx, 0)]
+    too_deep = jnp.any(inter.particle.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[:, None], rj))
+    if inter.wall is not None:
+        too_deep = too_deep | jnp.any(inter.wall.overlap > MAX_OVERLAP_RATIO * r[:, None])
+    return (
+        jnp.where(nbrs.did_buffer_overflow, NEIGHBOUR_OVERFLOW, 0)
+        | jnp.where(finite, 0, NON_FINITE)
+        | jnp.where(too_deep, EXCESSIVE_OVERLAP, 0)
+    ).astype(jnp.int32)
+
+
+def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int | None = None) -> SimState:
+    """``n_steps`` steps in one ``lax.scan`` (pure: for ``jit``, ``grad`` and ``vmap``).
+
+    No overflow handling: allocate the neighbour list with enough capacity.
+    With ``checkpoint_every`` the scan runs in checkpointed blocks so that
+    reverse-mode memory grows with n_steps / checkpoint_every.
+    """
+    if checkpoint_every is None:
+        return jax.lax.scan(lambda s, _: (step(system, s), None), sim, None, length=n_steps)[0]
+    blocks, rest = divmod(n_steps, checkpoint_every)
+
+    @jax.checkpoint
+    def block(s):
+        return jax.lax.scan(lambda c, _: (step(system, c), None), s, None, length=checkpoint_every)[0]
+
+    sim = jax.lax.scan(lambda s, _: (block(s), None), sim, None, length=blocks)[0]
+    return rollout(system, sim, rest) if rest else sim
+
+
+# ----------------------------------------------------------------------------
+# host-side runner
+
+
+def _contacts(system, sim) -> dict:
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    pc = inter.particle
+    out = {"contact_index": sim.neighbours.idx, "contact_overlap": pc.overlap, "contact_normal_force": pc.normal_force, "contact_force": pc.force}
+    if inter.wall is not None:
+        out.update(wall_overlap=inter.wall.overlap, wall_contact_force=inter.wall.force)
+    return out
+
+
+def _observe(system: System, sim: SimState, fields: tuple[str, ...]) -> dict:
+    from .energy import energies
+
+    out = {}
+    for name in fields:
+        if name == "energy":
+            out.update({f"energy_{k}": v for k, v in energies(system, sim).items()})
+        elif name == "contacts":
+            out.update(_contacts(system, sim))
+        elif name == "wall_force":
+            out["wall_force"] = sim.wall_force
+        elif name == "wall_position":
+            out["wall_position"] = sim.state.walls.point
+        else:
+            out[name] = getattr(sim.state, name)
+    return out
+
+
+RECORDABLE = ("position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts")
+
+
+@partial(jax.jit, static_argnames=("n_records", "every", "fields"))
+def _chunk(system: System, sim: SimState, n_records: int, every: int, fields: tuple[str, ...]):
+    def advance(s, _):
+        return step(system, s), None
+
+    def one_record(s, _):
+        s = jax.lax.scan(advance, s, None, length=every)[0]
+        return s, (s.time, s.step, _observe(system, s, fields))
+
+    return jax.lax.scan(one_record, sim, None, length=n_records)
+
+
+@dataclasses.dataclass
+class Trajectory:
+    """Records of a run, on the host: ``time`` and ``step`` of shape (T,), and one
+    array per recorded field with a leading time axis."""
+
+    time: np.ndarray
+    step: np.ndarray
+    fields: dict
+
+    def __getitem__(self, name: str) -> np.ndarray:
+        return self.fields[name]
+
+
+def _stack(chunks: list[dict]) -> dict:
+    if not chunks:
+        return {}
+    out = {}
+    for name in chunks[0]:
+        parts = [c[name] for c in chunks]
+        if name.startswith("contact_") or name == "contact_index":
+            k = max(p.shape[2] for p in parts)
+            fill = -1 if name == "contact_index" else 0
+            parts = [np.pad(p, [(0, 0), (0, 0), (0, k - p.shape[2])] + [(0, 0)] * (p.ndim - 3), constant_values=fill) for p in parts]
+        out[name] = np.concatenate(parts)
+    if "contact_index" in out:
+        out["contact_index"] = np.where(out["contact_index"] >= out["contact_index"].shape[1], -1, out["contact_index"])
+    return out
+
+
+def reallocate(sim: SimState, extra_capacity: int) -> SimState:
+    """A larger neighbour list at the current positions, with the history carried over."""
+    if sim.search is None:
+        raise ValueError("this SimState has no NeighbourSearch; create it with jaxdem.init")
+    new = sim.search.allocate(sim.state.position, extra_capacity=extra_capacity)
+    history = jax.jit(nl.remap_history)(sim.neighbours.idx, new.idx, sim.history)
+    return sim.replace(neighbours=new, history=history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32))
+
+
+def run(
+    system: System,
+    sim: SimState,
+    n_steps: int,
+    record_every: int | None = None,
+    record: Sequence[str] = (),
+    records_per_chunk: int | None = None,
+    callback: Callable[[Trajectory], None] | None = None,
+    progress: bool = False,
+) -> tuple[SimState, Trajectory]:
+    """Run ``n_steps`` steps, recording ``record`` every ``record_every`` steps.
+
+    The loop runs on the device in chunks of ``records_per_chunk`` records; after
+    each chunk the host checks the error flags. A neighbour-list overflow makes
+    the runner reallocate a larger list at the chunk's start and re-run the
+    chunk, so no step is lost. Any other error raises :class:`SimulationError`
+    naming the step, with the records completed so far in its ``trajectory``
+    attribute. ``callback`` receives each completed chunk's records (for writing
+    to disk as the run goes).
+
+    Args:
+      record: names from :data:`RECORDABLE`.
+      record_every: steps between records (default: ``n_steps``, one record at the end).
+    Returns:
+      The final :class:`SimState` and the :class:`Trajectory`.
+    """
+    fields = tuple(record)
+    unknown = [f for f in fields if f not in RECORDABLE]
+    if unknown:
+        raise ValueError(f"record: unknown field(s) {unknown}; allowed: {list(RECORDABLE)}")
+    if n_steps < 0:
+        raise ValueError(f"n_steps must be >= 0; got {n_steps}")
+    every = int(record_every or n_steps or 1)
+    if every <= 0:
+        raise ValueError(f"record_every must be > 0; got {record_every}")
+    total_records, rest = divmod(n_steps, every)
+    if rest:
+        raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({every})")
+    per_chunk = int(records_per_chunk or max(1, min(total_records, max(1, 10_000 // every))))
+    times, steps, chunks = [], [], []
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=n_steps, unit="step", desc="jaxdem")
+    done, extra = 0, 0
+    while done < total_records:
+        n = min(per_chunk, total_records - done)
+        new, (t, k, obs) = _chunk(system, sim, n, every, fields)
+        code = int(new.error)
+        if code & NEIGHBOUR_OVERFLOW:
+            extra += max(4, sim.neighbours.idx.shape[1] // 4)
+            log.info("neighbour list overflow in steps %d-%d: reallocating (K = %d + %d) and re-running the chunk",
+                     int(sim.step), int(sim.step) + n * every, sim.neighbours.idx.shape[1], extra)
+            sim = reallocate(sim, extra)
+            continue
+        if code:
+            partial_traj = Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
+            err = SimulationError(code, int(new.error_step))
+            err.trajectory = partial_traj
+            raise err
+        sim = new
+        chunk = jax.tree.map(np.asarray, obs)
+        times.append(np.asarray(t)), steps.append(np.asarray(k)), chunks.append(chunk)
+        if callback is not None:
+            callback(Trajectory(np.asarray(t), np.asarray(k), chunk))
+        done += n
+        if bar is not None:
+            bar.update(n * every)
+    if bar is not None:
+        bar.close()
+    traj = Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
+    return sim, traj

@@ -1,0 +1,193 @@
+"""Particle and wall state: plain data, one pytree.
+
+Disks (``dim == 2``) and spheres (``dim == 3``) share every array; only the
+number of rotational components differs (1 in 2D, 3 in 3D). A disk is a
+cylinder of unit thickness: m = rho pi R^2, I = m R^2 / 2; a sphere has
+m = 4/3 rho pi R^3, I = 2/5 m R^2.
+
+``force`` and ``torque`` are stored because velocity Verlet needs the
+acceleration at the start of the step (O'Sullivan 2011, eqs. 2.7-2.11).
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+from jax import Array
+
+from ._pytree import pytree_dataclass
+from ._validate import require, require_finite
+from .materials import Materials
+
+
+def rotation_dim(dim: int) -> int:
+    """Number of angular-velocity components: 1 for disks, 3 for spheres."""
+    return 1 if dim == 2 else 3
+
+
+@pytree_dataclass
+class Planes:
+    """Infinite rigid planes, each fixed or translating at constant velocity.
+
+    Attributes:
+      point: (W, dim) a point on each plane [m].
+      normal: (W, dim) unit normal pointing into the region the particles occupy.
+      velocity: (W, dim) prescribed translational velocity [m/s].
+      material: (W,) material index (``young=inf`` in the table makes it rigid).
+    """
+
+    point: Array
+    normal: Array
+    velocity: Array
+    material: Array
+
+    @classmethod
+    def create(cls, point, normal, velocity=None, material=0) -> "Planes":
+        point = jnp.atleast_2d(jnp.asarray(point, dtype=float))
+        normal = jnp.atleast_2d(jnp.asarray(normal, dtype=float))
+        if point.shape != normal.shape:
+            raise ValueError(f"Planes.point {point.shape} and Planes.normal {normal.shape} must have the same shape")
+        require_finite("Planes.point", point)
+        norm = np.linalg.norm(np.asarray(normal), axis=-1)
+        require("Planes.normal", norm, lambda n: n > 0, "a non-zero vector")
+        normal = normal / jnp.linalg.norm(normal, axis=-1, keepdims=True)
+        velocity = jnp.zeros_like(point) if velocity is None else jnp.broadcast_to(jnp.asarray(velocity, dtype=float), point.shape)
+        require_finite("Planes.velocity", velocity)
+        material = jnp.broadcast_to(jnp.asarray(material, dtype=jnp.int32), point.shape[:1])
+        return cls(point, normal, velocity, material)
+
+    @property
+    def count(self) -> int:
+        return self.point.shape[0]
+
+
+def box_walls(lower, upper, open_top: bool = False, material=0) -> Planes:
+    """The 2*dim planes of an axis-aligned box, normals pointing inwards.
+
+    With ``open_top`` the plane at ``upper[-1]`` (the top, along the last axis)
+    is left out, as in the settle benchmark.
+    """
+    lower = np.asarray(lower, dtype=float)
+    upper = np.asarray(upper, dtype=float)
+    dim = lower.shape[0]
+    points, normals = [], []
+    for axis in range(dim):
+        e = np.eye(dim)[axis]
+        points.append(lower * e), normals.append(e)
+        if not (open_top and axis == dim - 1):
+            points.append(upper * e), normals.append(-e)
+    return Planes.create(np.array(points), np.array(normals), material=material)
+
+
+@pytree_dataclass
+class State:
+    """Dynamic state of N particles (and the walls, which may move).
+
+    Attributes:
+      position: (N, dim) centres [m].
+      velocity: (N, dim) [m/s].
+      angular_velocity: (N, 1) in 2D, (N, 3) in 3D [rad/s].
+      force: (N, dim) total force at ``position`` [N].
+      torque: (N, 1) or (N, 3) total torque [N m].
+      radius: (N,) [m].
+      mass: (N,) [kg].
+      inertia: (N,) scalar moment of inertia [kg m^2].
+      material: (N,) int material index.
+      driven: (N,) bool; a driven particle keeps its velocity and spin (zero
+        for a fixed one) whatever the forces; it still exerts forces.
+      walls: planes, or ``None`` for a scene without walls.
+    """
+
+    position: Array
+    velocity: Array
+    angular_velocity: Array
+    force: Array
+    torque: Array
+    radius: Array
+    mass: Array
+    inertia: Array
+    material: Array
+    driven: Array
+    walls: Planes | None = None
+
+    @property
+    def dim(self) -> int:
+        return self.position.shape[-1]
+
+    @property
+    def count(self) -> int:
+        return self.position.shape[-2]
+
+    @classmethod
+    def create(
+        cls,
+        position,
+        radius,
+        materials: Materials,
+        material=0,
+        velocity=None,
+        angular_velocity=None,
+        driven=None,
+        walls: Planes | None = None,
+    ) -> "State":
+        """Particles with masses and inertias derived from the material density."""
+        position = jnp.asarray(position, dtype=float)
+        if position.ndim != 2 or position.shape[1] not in (2, 3):
+            raise ValueError(f"position must have shape (N, 2) or (N, 3); got {position.shape}")
+        n, dim = position.shape
+        radius = jnp.broadcast_to(jnp.asarray(radius, dtype=float), (n,))
+        material = jnp.broadcast_to(jnp.asarray(material, dtype=jnp.int32), (n,))
+        require("material", material, lambda m: (m >= 0) & (m < materials.count), f"an index in [0, {materials.count})")
+        require("radius", radius, lambda r: (r > 0) & np.isfinite(r), "finite and > 0 m")
+        rho = materials.density[material]
+        if dim == 3:
+            mass = 4.0 / 3.0 * jnp.pi * rho * radius**3
+            inertia = 0.4 * mass * radius**2
+        else:
+            mass = jnp.pi * rho * radius**2
+            inertia = 0.5 * mass * radius**2
+        r = rotation_dim(dim)
+        velocity = jnp.zeros_like(position) if velocity is None else jnp.broadcast_to(jnp.asarray(velocity, dtype=float), (n, dim))
+        angular_velocity = jnp.zeros((n, r)) if angular_velocity is None else jnp.broadcast_to(jnp.asarray(angular_velocity, dtype=float), (n, r))
+        driven = jnp.zeros(n, bool) if driven is None else jnp.broadcast_to(jnp.asarray(driven, dtype=bool), (n,))
+        if walls is not None and walls.point.shape[1] != dim:
+            raise ValueError(f"walls are {walls.point.shape[1]}-dimensional but particles are {dim}-dimensional")
+        state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls)
+        state.validate()
+        return state
+
+    def validate(self) -> None:
+        """Raise if any particle array holds NaN/inf or a non-physical value."""
+        for name in ("position", "velocity", "angular_velocity"):
+            require_finite(f"State.{name}", getattr(self, name))
+        require("State.radius", self.radius, lambda r: (r > 0) & np.isfinite(r), "finite and > 0 m")
+        require("State.mass", self.mass, lambda m: (m > 0) & np.isfinite(m), "finite and > 0 kg")
+        require("State.inertia", self.inertia, lambda i: (i > 0) & np.isfinite(i), "finite and > 0 kg m^2")
+
+
+def overlaps(state: State) -> tuple[int, float]:
+    """Number of overlapping pairs (particle-particle and particle-wall) and the largest delta/R.
+
+    Host-side (scipy k-d tree); used to report the initial state.
+    """
+    from scipy.spatial import cKDTree
+
+    x = np.asarray(state.position)
+    r = np.asarray(state.radius)
+    pairs = cKDTree(x).query_pairs(2.0 * float(r.max()), output_type="ndarray")
+    count, worst = 0, 0.0
+    if len(pairs):
+        d = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
+        delta = r[pairs[:, 0]] + r[pairs[:, 1]] - d
+        hit = delta > 0
+        count += int(hit.sum())
+        if hit.any():
+            worst = max(worst, float(np.max(delta[hit] / np.minimum(r[pairs[hit, 0]], r[pairs[hit, 1]]))))
+    if state.walls is not None:
+        s = np.einsum("nwd,wd->nw", x[:, None] - np.asarray(state.walls.point)[None], np.asarray(state.walls.normal))
+        delta = r[:, None] - s
+        hit = delta > 0
+        count += int(hit.sum())
+        if hit.any():
+            worst = max(worst, float(np.max((delta / r[:, None])[hit])))
+    return count, worst
