@@ -126,6 +126,8 @@ def remap_history(old_idx: Array, new_idx: Array, history: Array) -> Array:
       (N, K_new, ...) history aligned to ``new_idx``.
     """
     n = old_idx.shape[0]
+    if old_idx.shape[1] == 0 or new_idx.shape[1] == 0:
+        return jnp.zeros(new_idx.shape + history.shape[2:], history.dtype)
     match = (new_idx[:, :, None] == old_idx[:, None, :]) & (new_idx[:, :, None] < n)
     slot = jnp.argmax(match, axis=2)
     found = jnp.any(match, axis=2)
@@ -137,5 +139,7 @@ def remap_history(old_idx: Array, new_idx: Array, history: Array) -> Array:
 def update(nbrs: NeighbourList, position: Array, history: Array):
     """Update the list for ``position`` and remap ``history`` if it was rebuilt."""
     new = nbrs.update(position)
+    if isinstance(nbrs, AllPairs):
+        return new, history
     history = jax.lax.cond(rebuilt(nbrs, new), lambda h: remap_history(nbrs.idx, new.idx, h), lambda h: h, history)
     return new, history

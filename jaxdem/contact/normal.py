@@ -93,6 +93,11 @@ class Hertz:
     t_c = 2.868 (m*^2 / (R* E*^2 v))^{1/5} and reaches
     delta_max = (15 m* v^2 / (16 E* sqrt(R*)))^{2/5} (Johnson 1985, §11.4).
 
+    The restitution is exactly e for every impact speed (with the tensile tail
+    kept): in units delta_0 = (m* v^2/k)^{2/5}, t_0 = delta_0/v the motion obeys
+    x'' = -x^{3/2} - sqrt(5) |beta| x^{1/4} x', whose rebound speed is e
+    (checked against an ODE solve and in ``tests/test_impact.py``).
+
     In 2D the same sphere formula is used for disks (as LIGGGHTS does).
 
     References:

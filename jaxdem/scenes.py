@@ -1,0 +1,62 @@
+"""Ready-made scenes: the settle benchmark and two-body impacts.
+
+Each function returns ``(system, state, search)`` ready for :func:`jaxdem.init`.
+"""
+
+from __future__ import annotations
+
+import jax.numpy as jnp
+import numpy as np
+
+from .contact import ContactModel, Hertz, Mindlin
+from .materials import Materials
+from .neighbours import NeighbourSearch
+from .simulate import System
+from .state import State, box_walls
+
+SETTLE_RADIUS = 1.0e-3
+SETTLE_DENSITY = 2500.0
+SETTLE_SPACING = 2.2 * SETTLE_RADIUS
+SETTLE_SPEED = 0.01
+
+
+def settle_lattice(a: int) -> tuple[np.ndarray, np.ndarray, float]:
+    """Initial positions and velocities of the settle benchmark (shared/BENCHMARKS.md).
+
+    Simple cubic lattice a x a x 2a at spacing 2.2 R, z slowest; velocity
+    components uniform in [-0.01, 0.01] m/s from ``numpy.random.default_rng(1000 + a)``.
+    Bit-identical to the peers' ``gen_init.py``.
+
+    Returns:
+      position (N, 3), velocity (N, 3), box width W = a s.
+    """
+    b = 2 * a
+    i, j, k = np.meshgrid(np.arange(a), np.arange(a), np.arange(b), indexing="ij")
+    order = np.lexsort((i.ravel(), j.ravel(), k.ravel()))
+    s = SETTLE_SPACING
+    pos = np.column_stack([(i.ravel()[order] + 0.5) * s, (j.ravel()[order] + 0.5) * s, (k.ravel()[order] + 0.5) * s])
+    vel = np.random.default_rng(1000 + a).uniform(-SETTLE_SPEED, SETTLE_SPEED, size=(pos.shape[0], 3))
+    return pos, vel, a * s
+
+
+def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool = False, skin: float = 2.0e-4, capacity_multiplier: float = 1.25):
+    """The settle benchmark: a x a x 2a spheres falling into an open box (N = 2 a^3).
+
+    Hertz + Mindlin with history, E = 5 MPa, nu = 0.3, e = 0.5, mu = 0.5,
+    walls of the same material, g = -9.81 z, dt = 1e-5 s, skin 0.2 R.
+    """
+    pos, vel, width = settle_lattice(a)
+    mats = Materials.create(5.0e6, 0.3, SETTLE_DENSITY, friction=0.5, restitution=0.5)
+    walls = box_walls([0.0, 0.0, 0.0], [width, width, 0.0], open_top=True)
+    state = State.create(jnp.asarray(pos, dtype), SETTLE_RADIUS, mats, velocity=jnp.asarray(vel, dtype), walls=walls)
+    state = _cast(state, dtype)
+    system = System(ContactModel(Hertz(), Mindlin()), _cast(mats, dtype), jnp.asarray(dt, dtype), jnp.asarray([0.0, 0.0, -9.81], dtype), track_energy)
+    height = 2 * a * SETTLE_SPACING
+    search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=[width, width, height])
+    return system, state, search
+
+
+def _cast(tree, dtype):
+    import jax
+
+    return jax.tree.map(lambda x: x.astype(dtype) if jnp.issubdtype(x.dtype, jnp.floating) else x, tree)

@@ -1,0 +1,68 @@
+"""Shared scene builders and oracles for the tests."""
+
+from __future__ import annotations
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+import jaxdem as jd
+from jaxdem.scenes import _cast
+
+# the impact scene of shared/BENCHMARKS.md
+R, E, NU, RHO = 0.01, 7.0e10, 0.3, 2600.0
+
+#: per-dtype tolerances (float32 has its own tier)
+DTYPES = [jnp.float64, jnp.float32]
+
+
+def cast(tree, dtype):
+    return _cast(tree, dtype)
+
+
+def two_sphere_impact(speed, restitution=1.0, dt_fraction=0.01, dim=3, normal=None, tangential=None, dtype=jnp.float64, friction=0.0):
+    """Two identical spheres touching at t = 0, approaching at ``speed`` (relative)."""
+    mats = jd.Materials.create(E, NU, RHO, friction=friction, restitution=restitution)
+    x = np.zeros((2, dim))
+    x[1, 0] = 2 * R
+    v = np.zeros((2, dim))
+    v[0, 0], v[1, 0] = speed / 2, -speed / 2
+    state = jd.State.create(x, R, mats, velocity=v)
+    m_eff, r_eff, e_eff = float(state.mass[0]) / 2, R / 2, E / (2 * (1 - NU**2))
+    tc = jd.hertz_contact_time(m_eff, r_eff, e_eff, speed)
+    model = jd.ContactModel(normal or jd.Hertz(), tangential)
+    system = jd.System(model, mats, jnp.asarray(dt_fraction * tc))
+    search = jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True)
+    return cast(system, dtype), cast(state, dtype), search, dict(m=m_eff, r=r_eff, e=e_eff, tc=tc)
+
+
+def sphere_wall_impact(speed, restitution=1.0, dt_fraction=0.01, dtype=jnp.float64, dim=3):
+    mats = jd.Materials.create(E, NU, RHO, restitution=restitution)
+    x = np.zeros((1, dim))
+    x[0, -1] = R
+    v = np.zeros((1, dim))
+    v[0, -1] = -speed
+    walls = jd.Planes.create(np.zeros(dim), np.eye(dim)[-1])
+    state = jd.State.create(x, R, mats, velocity=v, walls=walls)
+    m_eff, e_eff = float(state.mass[0]), E / (2 * (1 - NU**2))
+    tc = jd.hertz_contact_time(m_eff, R, e_eff, speed)
+    system = jd.System(jd.ContactModel(jd.Hertz()), mats, jnp.asarray(dt_fraction * tc))
+    search = jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True)
+    return cast(system, dtype), cast(state, dtype), search, dict(m=m_eff, r=R, e=e_eff, tc=tc)
+
+
+def crossing_time(t, y):
+    """Times where y changes sign, linearly interpolated between samples."""
+    s = np.signbit(y)
+    k = np.nonzero(s[1:] != s[:-1])[0]
+    return t[k] - y[k] * (t[k + 1] - t[k]) / (y[k + 1] - y[k])
+
+
+def random_cluster(n, dim, key=0, polydispersity=1.0, packing=0.5, radius=1e-3):
+    """Particles placed at random in a cube with overlaps allowed (for force oracles)."""
+    rng = np.random.default_rng(key)
+    r = radius * (1 + (polydispersity - 1) * rng.random(n))
+    vol = np.sum(np.pi * r**2 if dim == 2 else 4 / 3 * np.pi * r**3) / packing
+    side = vol ** (1 / dim)
+    x = rng.random((n, dim)) * side
+    return x, r, side
