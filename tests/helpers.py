@@ -58,11 +58,26 @@ def crossing_time(t, y):
     return t[k] - y[k] * (t[k + 1] - t[k]) / (y[k + 1] - y[k])
 
 
-def random_cluster(n, dim, key=0, polydispersity=1.0, packing=0.5, radius=1e-3):
-    """Particles placed at random in a cube with overlaps allowed (for force oracles)."""
+def random_cluster(n, dim, key=0, polydispersity=1.0, packing=0.5, radius=1e-3, inflate=1.05):
+    """Random sequential placement in a cube, then radii inflated by ``inflate``.
+
+    Gives many contacts (for force oracles) without the deep overlaps that the
+    runner rejects. Returns positions, radii and the cube's side.
+    """
     rng = np.random.default_rng(key)
     r = radius * (1 + (polydispersity - 1) * rng.random(n))
     vol = np.sum(np.pi * r**2 if dim == 2 else 4 / 3 * np.pi * r**3) / packing
-    side = vol ** (1 / dim)
-    x = rng.random((n, dim)) * side
-    return x, r, side
+    side = vol ** (1 / dim) + 2 * r.max()  # centres stay r from the faces
+    x = np.zeros((n, dim))
+    for i in range(n):
+        for _ in range(10_000):
+            p = r[i] + rng.random(dim) * (side - 2 * r[i])
+            if i == 0:
+                break
+            d = np.linalg.norm(x[:i] - p, axis=1)
+            if np.all(d > r[:i] + r[i]):
+                break
+        else:
+            raise RuntimeError("random_cluster: could not place a particle; lower the packing")
+        x[i] = p
+    return x, r * inflate, side
