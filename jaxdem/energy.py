@@ -25,20 +25,23 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
-from .forces import interactions
+from .forces import particle_pairs, wall_pairs
 
 
 @jax.jit
 def energies(system, sim) -> dict:
     """Energy terms [J] of a :class:`~jaxdem.simulate.SimState` (scalars)."""
     state = sim.state
-    inter = interactions(system, state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
-    pc, wc = inter.particle, inter.wall
+    un, ut = system.model.stored_energy(*particle_pairs(system, state, sim.neighbours.idx), sim.history)
+    un, ut = 0.5 * jnp.sum(un), 0.5 * jnp.sum(ut)  # each pair is in two rows
+    if state.walls is not None:
+        wn, wt = system.model.stored_energy(*wall_pairs(system, state), sim.wall_history)
+        un, ut = un + jnp.sum(wn), ut + jnp.sum(wt)
     out = {
         "kinetic_translational": 0.5 * jnp.sum(state.mass[:, None] * state.velocity**2),
         "kinetic_rotational": 0.5 * jnp.sum(state.inertia[:, None] * state.angular_velocity**2) if system.model.needs_rotation else jnp.zeros(()),
-        "normal_elastic": 0.5 * jnp.sum(pc.normal_energy) + (0 if wc is None else jnp.sum(wc.normal_energy)),
-        "tangential_elastic": 0.5 * jnp.sum(pc.tangential_energy) + (0 if wc is None else jnp.sum(wc.tangential_energy)),
+        "normal_elastic": un,
+        "tangential_elastic": ut,
         "gravitational": jnp.zeros(()) if system.gravity is None else -jnp.sum(
             jnp.where(state.driven[:, None], 0.0, state.mass[:, None] * system.gravity * state.position)
         ),

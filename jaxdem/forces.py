@@ -16,8 +16,9 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
-from .contact.geometry import sphere_plane, sphere_sphere
+from .contact.geometry import Contact, sphere_plane, sphere_sphere
 from .contact.model import ContactOutput
+from .materials import PairMaterial
 from .state import State
 
 
@@ -31,30 +32,37 @@ class Interactions(NamedTuple):
     wall_force: Array | None  # (W, dim) force exerted by the particles on each wall
 
 
-def particle_contacts(system, state: State, idx: Array, history: Array, dt) -> ContactOutput:
-    """Contact model on every (particle, neighbour slot) pair; (N, K, ...) outputs."""
-    n = state.count
-    rotation = system.model.needs_rotation
-    valid = idx < n
+def particle_pairs(system, state: State, idx: Array) -> tuple[Contact, PairMaterial]:
+    """Contacts and effective materials of every (particle, neighbour slot) pair, (N, K)."""
+    valid = idx < state.count
     j = jnp.where(valid, idx, 0)
     w = state.angular_velocity
     c = sphere_sphere(
         state.position[:, None], state.position[j], state.velocity[:, None], state.velocity[j], w[:, None], w[j],
-        state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j], valid, rotation,
+        state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j], valid, system.model.needs_rotation,
     )
-    mat = system.materials.pair(state.material[:, None], state.material[j])
+    return c, system.materials.pair(state.material[:, None], state.material[j])
+
+
+def wall_pairs(system, state: State) -> tuple[Contact, PairMaterial]:
+    """Contacts and effective materials of every (particle, wall) pair, (N, W)."""
+    walls = state.walls
+    c = sphere_plane(
+        state.position[:, None], state.velocity[:, None], state.angular_velocity[:, None], state.radius[:, None], state.mass[:, None],
+        walls.point[None], walls.normal[None], walls.velocity[None], system.model.needs_rotation,
+    )
+    return c, system.materials.pair(state.material[:, None], walls.material[None, :])
+
+
+def particle_contacts(system, state: State, idx: Array, history: Array, dt) -> ContactOutput:
+    """Contact model on every (particle, neighbour slot) pair; (N, K, ...) outputs."""
+    c, mat = particle_pairs(system, state, idx)
     return system.model(c, mat, history, dt)
 
 
 def wall_contacts(system, state: State, wall_history: Array, dt) -> ContactOutput:
     """Contact model on every (particle, wall) pair; (N, W, ...) outputs."""
-    walls = state.walls
-    rotation = system.model.needs_rotation
-    c = sphere_plane(
-        state.position[:, None], state.velocity[:, None], state.angular_velocity[:, None], state.radius[:, None], state.mass[:, None],
-        walls.point[None], walls.normal[None], walls.velocity[None], rotation,
-    )
-    mat = system.materials.pair(state.material[:, None], walls.material[None, :])
+    c, mat = wall_pairs(system, state)
     return system.model(c, mat, wall_history, dt)
 
 

@@ -33,7 +33,7 @@ from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
 from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, SimulationError, describe
-from .forces import Interactions, interactions
+from .forces import Interactions, interactions, particle_pairs, wall_pairs
 from .integrate import drift, half_kick
 from .materials import Materials
 from .state import State, overlaps
@@ -147,10 +147,10 @@ def step(system: System, sim: SimState) -> SimState:
     nbrs, history = nl.update(sim.neighbours, state.position, sim.history)
     inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt)
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
+    state = half_kick(state, dt, rotation)
     ledger = sim.ledger
     if system.track_energy:
-        ledger = _account(ledger, state, inter, dt)
-    state = half_kick(state, dt, rotation)
+        ledger = _account(system, ledger, state, nbrs.idx, inter, dt)
     error = _errors(state, nbrs, inter)
     first = (sim.error == 0) & (error != 0)
     return SimState(
@@ -159,17 +159,30 @@ def step(system: System, sim: SimState) -> SimState:
     )
 
 
-def _account(ledger: Ledger, state: State, inter: Interactions, dt) -> Ledger:
-    """Add this step's dissipated and boundary work (particle pairs appear twice in a full list)."""
-    pc, wc = inter.particle, inter.wall
-    nd = 0.5 * jnp.sum(pc.normal_damping_work)
-    td = 0.5 * jnp.sum(pc.tangential_damping_work)
-    ts = 0.5 * jnp.sum(pc.tangential_spring_work)
+def _account(system: System, ledger: Ledger, state: State, idx: Array, inter: Interactions, dt) -> Ledger:
+    """Add this step's dissipated and boundary work.
+
+    In velocity Verlet a force F_k evaluated at step k does exactly the work
+    dt F_k . v_k on the kinetic energy, with v_k the *full-step* velocity (the
+    half kicks on either side average to it). So each dashpot's dissipation is
+    dt F_damp . v_rel(k), with the contact-point relative velocity recomputed
+    from the velocities at the end of the step. Particle pairs appear twice.
+    """
+    v = particle_pairs(system, state, idx)[0].velocity
+    def works(out, vel, weight):
+        power = lambda f: weight * dt * jnp.sum(f * vel)
+        return power(out.normal_damping_force), power(out.tangential_damping_force), power(out.tangential_spring_force)
+
+    nd, td, ts = works(inter.particle, v, -0.5)
     bw = jnp.zeros((), nd.dtype)
-    if wc is not None:
-        nd, td, ts = nd + jnp.sum(wc.normal_damping_work), td + jnp.sum(wc.tangential_damping_work), ts + jnp.sum(wc.tangential_spring_work)
-        bw = bw + dt * jnp.sum(wc.force * state.walls.velocity[None], axis=(0, 1, 2))
-    contact_force = jnp.sum(pc.force, axis=1) + (0 if wc is None else jnp.sum(wc.force, axis=1))
+    contact_force = jnp.sum(inter.particle.force, axis=1)
+    if inter.wall is not None:
+        walls = state.walls
+        vw = wall_pairs(system, state)[0].velocity
+        a, b, c = works(inter.wall, vw, -1.0)
+        nd, td, ts = nd + a, td + b, ts + c
+        bw = bw + dt * jnp.sum(inter.wall.force * walls.velocity[None])
+        contact_force = contact_force + jnp.sum(inter.wall.force, axis=1)
     bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], contact_force * state.velocity, 0.0))
     return Ledger(ledger.normal_damping + nd, ledger.tangential_damping + td, ledger.tangential_spring_work + ts, ledger.boundary_work + bw)
 

@@ -1,9 +1,12 @@
 """Particle and wall state: plain data, one pytree.
 
 Disks (``dim == 2``) and spheres (``dim == 3``) share every array; only the
-number of rotational components differs (1 in 2D, 3 in 3D). A disk is a
-cylinder of unit thickness: m = rho pi R^2, I = m R^2 / 2; a sphere has
-m = 4/3 rho pi R^3, I = 2/5 m R^2.
+number of rotational components differs (1 in 2D, 3 in 3D). A sphere has
+m = 4/3 rho pi R^3, I = 2/5 m R^2. In 2D the default particle is a sphere
+whose centre moves in the plane (LAMMPS/LIGGGHTS ``enforce2d``), so that the
+same contact laws (Hertz forces in N) keep their units; ``thickness=t`` makes
+it a cylinder instead, m = rho pi R^2 t, I = m R^2 / 2 (PFC2D uses t = 1 m
+with forces per unit length).
 
 ``force`` and ``torque`` are stored because velocity Verlet needs the
 acceleration at the start of the step (O'Sullivan 2011, eqs. 2.7-2.11).
@@ -129,6 +132,7 @@ class State:
         angular_velocity=None,
         driven=None,
         walls: Planes | None = None,
+        thickness: float | None = None,
     ) -> "State":
         """Particles with masses and inertias derived from the material density."""
         position = jnp.asarray(position, dtype=float)
@@ -140,11 +144,14 @@ class State:
         require("material", material, lambda m: (m >= 0) & (m < materials.count), f"an index in [0, {materials.count})")
         require("radius", radius, lambda r: (r > 0) & np.isfinite(r), "finite and > 0 m")
         rho = materials.density[material]
-        if dim == 3:
+        if thickness is None:
             mass = 4.0 / 3.0 * jnp.pi * rho * radius**3
             inertia = 0.4 * mass * radius**2
         else:
-            mass = jnp.pi * rho * radius**2
+            if dim != 2:
+                raise ValueError("thickness applies to 2D disks only; leave it None in 3D")
+            require("thickness", thickness, lambda t: (t > 0) & np.isfinite(t), "finite and > 0 m")
+            mass = jnp.pi * rho * radius**2 * thickness
             inertia = 0.5 * mass * radius**2
         r = rotation_dim(dim)
         velocity = jnp.zeros_like(position) if velocity is None else jnp.broadcast_to(jnp.asarray(velocity, dtype=float), (n, dim))

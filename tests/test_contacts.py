@@ -147,8 +147,8 @@ def test_remap_history_follows_the_pair():
     np.testing.assert_array_equal(out[3], 0)  # (3, 2) dropped, all padding
 
 
-@pytest.mark.parametrize("dim,gyration", [(3, 2 / 5), (2, 1 / 2)])
-def test_sliding_sphere_ends_rolling(dim, gyration):
+@pytest.mark.parametrize("dim,gyration,thickness", [(3, 2 / 5, None), (2, 2 / 5, None), (2, 1 / 2, 1e-3)])
+def test_sliding_sphere_ends_rolling(dim, gyration, thickness):
     """A sphere (disk) launched sliding without spin on a plane ends rolling at
     v0 / (1 + I / (m a^2)) -- 5/7 (2/3) of v0 when the arm a = R - delta is R.
 
@@ -163,7 +163,7 @@ def test_sliding_sphere_ends_rolling(dim, gyration):
     walls = jd.Planes.create(np.zeros(dim), np.eye(dim)[-1])
     g = np.zeros(dim)
     g[-1] = -9.81
-    state = jd.State.create(x, r, mats, velocity=v, walls=walls)
+    state = jd.State.create(x, r, mats, velocity=v, walls=walls, thickness=thickness)
     # resting overlap under gravity
     m = float(state.mass[0])
     e_star = 1e7 / (2 * (1 - 0.3**2))

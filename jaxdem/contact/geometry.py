@@ -76,7 +76,7 @@ def sphere_sphere(xi, xj, vi, vj, wi, wj, ri, rj, mi, mj, valid, rotation: bool 
 def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation: bool = True) -> Contact:
     """Contact between sphere i and an infinite plane (a rigid, non-rotating body)."""
     s = jnp.sum((xi - point) * wall_normal, axis=-1)
-    n = -wall_normal
+    n = -jnp.broadcast_to(wall_normal, jnp.broadcast_shapes(xi.shape, wall_normal.shape))
     overlap = ri - s
     v = vi - wall_velocity
     if rotation:

@@ -35,9 +35,9 @@ class ContactOutput(NamedTuple):
     normal_force: Array  # () signed normal force magnitude (positive = repulsive) [N]
     normal_energy: Array  # () elastic energy in the normal spring [J]
     tangential_energy: Array  # () elastic energy in the tangential spring [J]
-    normal_damping_work: Array  # () dissipated by the normal dashpot this step [J]
-    tangential_damping_work: Array  # () dissipated by the tangential dashpot this step [J]
-    tangential_spring_work: Array  # () work done on the tangential spring this step [J]
+    normal_damping_force: Array  # (dim,) dashpot part of the normal force on i [N]
+    tangential_damping_force: Array  # (dim,) dashpot part of the tangential force on i [N]
+    tangential_spring_force: Array  # (dim,) spring part of the tangential force on i [N]
 
 
 @pytree_dataclass
@@ -59,18 +59,29 @@ class ContactModel:
     def needs_rotation(self) -> bool:
         return self.tangential is not None
 
+    def stored_energy(self, c: Contact, mat: PairMaterial, history: Array) -> tuple[Array, Array]:
+        """Elastic energy (normal, tangential) held by the contact in its current state.
+
+        U_t = k_t |xi|^2 / 2 from the stored history, without re-applying the slider.
+        """
+        fn = self.normal(c, mat)
+        if self.tangential is None:
+            return fn.energy, jnp.zeros_like(fn.energy)
+        k_t = self.tangential.stiffness(c, mat, fn)
+        return fn.energy, jnp.where(c.active, 0.5 * k_t * jnp.sum(history * history, axis=-1), 0.0)
+
     def __call__(self, c: Contact, mat: PairMaterial, history: Array, dt) -> ContactOutput:
         fn = self.normal(c, mat)
-        rate = jnp.sum(c.velocity * c.normal, axis=-1)
-        normal_damping = jnp.where(c.active, (fn.total - fn.elastic) * rate * dt, 0.0)
+        normal_damping = -(fn.total - fn.elastic)[..., None] * c.normal  # what the end-of-contact rule left
         force = -fn.total[..., None] * c.normal
         zero = jnp.zeros_like(fn.total)
         overlap = jnp.where(c.active, c.overlap, zero)
         if self.tangential is None:
             torque = jnp.zeros(force.shape[:-1] + (0,), force.dtype)
-            return ContactOutput(force, torque, history, overlap, fn.total, fn.energy, zero, normal_damping, zero, zero)
+            zeros = jnp.zeros_like(force)
+            return ContactOutput(force, torque, history, overlap, fn.total, fn.energy, zero, normal_damping, zeros, zeros)
         ft = self.tangential(c, mat, fn, history, dt)
         torque = c.arm[..., None] * cross(c.normal, ft.force)
         return ContactOutput(
-            force + ft.force, torque, ft.history, overlap, fn.total, fn.energy, ft.energy, normal_damping, ft.damping_work, ft.spring_work
+            force + ft.force, torque, ft.history, overlap, fn.total, fn.energy, ft.energy, normal_damping, ft.damping_force, ft.spring_force
         )

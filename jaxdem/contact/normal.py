@@ -74,7 +74,7 @@ class LinearSpringDashpot:
 
     def __call__(self, c: Contact, mat: PairMaterial) -> NormalForce:
         k = jnp.asarray(self.stiffness)
-        delta = jnp.where(c.active, c.overlap, 0.0)
+        delta = jnp.maximum(c.overlap, 0.0)
         rate = jnp.sum(c.velocity * c.normal, axis=-1)
         gamma = 2.0 * damping_ratio(mat.restitution) * jnp.sqrt(k * c.mass)
         return _finish(k * delta, gamma * rate, 0.5 * k * delta**2, k * jnp.ones_like(delta), c.active, self.clip_tensile)
@@ -108,7 +108,8 @@ class Hertz:
     clip_tensile: bool = static_field(default=False)
 
     def __call__(self, c: Contact, mat: PairMaterial) -> NormalForce:
-        delta = jnp.where(c.active, c.overlap, 1.0)  # 1.0 keeps sqrt's gradient finite off contact
+        # clamp (not select): continuous at delta = 0, finite gradient off contact
+        delta = jnp.maximum(c.overlap, jnp.finfo(c.overlap.dtype).tiny)
         root = jnp.sqrt(c.radius * delta)
         s_n = 2.0 * mat.young * root
         log_e = jnp.log(mat.restitution)

@@ -19,7 +19,9 @@ the tangent plane). Every step:
 3. if k_t |xi| > mu |F_n| the contact slides: xi is rescaled so that
    k_t |xi| = mu |F_n| and F_t = -k_t xi (no dashpot while sliding);
    otherwise F_t = -k_t xi - gamma_t v_t, and if the dashpot pushes |F_t|
-   above mu |F_n| the force (not the history) is capped there.
+   above mu |F_n| both parts are scaled down to the limit -- xi included, so
+   the stored spring energy always matches the spring force applied (without
+   that, the energy balance of a damped frictional assembly fails by ~1 %).
 
 Convention chosen deliberately: the history holds the *spring* part only.
 LIGGGHTS/LAMMPS instead fold the dashpot force into the history on slip,
@@ -51,48 +53,63 @@ class TangentialForce(NamedTuple):
     force: Array  # (dim,) tangential force on i [N]
     history: Array  # (dim,) updated elastic shear displacement xi [m]
     energy: Array  # () elastic energy of the tangential spring, k_t |xi|^2 / 2 [J]
-    spring_work: Array  # () work done on the spring this step, -F_spring . v_t dt [J]
-    damping_work: Array  # () work dissipated by the dashpot this step, -F_damp . v_t dt [J]
+    spring_force: Array  # (dim,) spring part of ``force`` [N]
+    damping_force: Array  # (dim,) dashpot part of ``force`` [N]
+
+
+def _tiny(x: Array):
+    return jnp.finfo(x.dtype).tiny
 
 
 def _norm(v: Array) -> Array:
-    r2 = jnp.sum(v * v, axis=-1)
-    safe = jnp.where(r2 > 0, r2, 1.0)
-    return jnp.where(r2 > 0, jnp.sqrt(safe), 0.0)
+    """|v| with a finite gradient at v = 0 (returns sqrt(tiny) there)."""
+    return jnp.sqrt(jnp.maximum(jnp.sum(v * v, axis=-1), _tiny(v)))
+
+
+def _shrink(limit: Array, size: Array) -> Array:
+    """min(1, limit / size): the factor that brings ``size`` down to ``limit``.
+
+    Written without a predicate that XLA could evaluate twice with different
+    rounding (``where(p, a / where(p, b, 1), 1)`` gave a / 1 in a fused kernel
+    when the two copies of p disagreed at the boundary -- a real bug found by
+    the energy-balance test).
+    """
+    return jnp.minimum(1.0, limit / jnp.maximum(size, _tiny(size)))
+
+
+#: largest stretch applied when rotating the history into a new tangent plane
+MAX_ROTATION_STRETCH = 10.0
 
 
 def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: Array, normal: NormalForce, dt) -> TangentialForce:
     """One step of the elastic-history spring + Coulomb slider (see module doc)."""
     n = c.normal
     v_t = c.velocity - jnp.sum(c.velocity * n, axis=-1, keepdims=True) * n
-    # 1. rotate the stored displacement into the current tangent plane
+    # 1. rotate the stored displacement into the current tangent plane (keep its length)
     length = _norm(xi)
     xi = xi - jnp.sum(xi * n, axis=-1, keepdims=True) * n
-    projected = _norm(xi)
-    xi = xi * jnp.where(projected > 0, length / jnp.where(projected > 0, projected, 1.0), 0.0)[..., None]
+    xi = xi * jnp.minimum(length / _norm(xi), MAX_ROTATION_STRETCH)[..., None]
     # 2. accumulate the relative tangential displacement
     xi = xi + v_t * dt
-    # 3. Coulomb slider
-    k = k_t[..., None]
+    # 3. Coulomb slider on the spring; the dashpot acts only while sticking
     limit = friction * jnp.abs(normal.total)
-    spring = k_t * _norm(xi)
-    sliding = spring > limit
-    xi = xi * jnp.where(sliding, limit / jnp.where(sliding, spring, 1.0), 1.0)[..., None]
-    f_spring = -k * xi
+    slip = _shrink(limit, k_t * _norm(xi))
+    sliding = slip < 1.0
+    xi = xi * slip[..., None]
+    f_spring = -k_t[..., None] * xi
     f_damp = jnp.where(sliding[..., None], 0.0, -gamma_t[..., None] * v_t)
-    f_total = f_spring + f_damp
-    magnitude = _norm(f_total)
-    over = magnitude > limit
-    cap = jnp.where(over, limit / jnp.where(over, magnitude, 1.0), 1.0)[..., None]
-    f_spring, f_damp = f_spring * cap, f_damp * cap
+    # the dashpot may not push the total past the Coulomb limit either; the
+    # history stays the spring part of the force actually applied
+    cap = _shrink(limit, _norm(f_spring + f_damp))[..., None]
+    f_spring, f_damp, xi = f_spring * cap, f_damp * cap, xi * cap
     active = c.active[..., None]
     zero = jnp.zeros_like(xi)
     return TangentialForce(
         jnp.where(active, f_spring + f_damp, zero),
         jnp.where(active, xi, zero),
         jnp.where(c.active, 0.5 * k_t * jnp.sum(xi * xi, axis=-1), 0.0),
-        jnp.where(c.active, -jnp.sum(f_spring * v_t, axis=-1) * dt, 0.0),
-        jnp.where(c.active, -jnp.sum(f_damp * v_t, axis=-1) * dt, 0.0),
+        jnp.where(active, f_spring, zero),
+        jnp.where(active, f_damp, zero),
     )
 
 
@@ -115,8 +132,11 @@ class LinearCoulomb:
     stiffness_ratio: Array = 2.0 / 7.0
     damped: bool = static_field(default=False)
 
+    def stiffness(self, c: Contact, mat: PairMaterial, normal: NormalForce) -> Array:
+        return jnp.asarray(self.stiffness_ratio) * normal.stiffness
+
     def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, xi: Array, dt) -> TangentialForce:
-        k_t = jnp.asarray(self.stiffness_ratio) * normal.stiffness
+        k_t = self.stiffness(c, mat, normal)
         gamma = 2.0 * damping_ratio(mat.restitution) * jnp.sqrt(k_t * c.mass) if self.damped else jnp.zeros_like(k_t)
         return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt)
 
@@ -134,9 +154,12 @@ class Mindlin:
 
     damped: bool = static_field(default=True)
 
+    def stiffness(self, c: Contact, mat: PairMaterial, normal: NormalForce) -> Array:
+        delta = jnp.maximum(c.overlap, jnp.finfo(c.overlap.dtype).tiny)  # finite gradient off contact; outputs are masked
+        return 8.0 * mat.shear * jnp.sqrt(c.radius * delta)
+
     def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, xi: Array, dt) -> TangentialForce:
-        delta = jnp.where(c.active, c.overlap, 1.0)
-        k_t = 8.0 * mat.shear * jnp.sqrt(c.radius * delta)  # finite off contact; outputs are masked
+        k_t = self.stiffness(c, mat, normal)
         if self.damped:
             log_e = jnp.log(mat.restitution)
             beta = log_e / jnp.sqrt(log_e**2 + jnp.pi**2)
