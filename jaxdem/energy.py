@@ -48,12 +48,12 @@ def energies(system, sim) -> dict:
     }
     stored = sum(out.values())
     if sim.ledger is not None:
-        led = sim.ledger
-        out["normal_damping"] = led.normal_damping
-        out["tangential_damping"] = led.tangential_damping
-        out["sliding"] = led.tangential_spring_work - out["tangential_elastic"]
-        out["boundary_work"] = led.boundary_work
-        out["total"] = stored + led.normal_damping + led.tangential_damping + out["sliding"] - led.boundary_work
+        normal_damping, tangential_damping, spring_work, boundary_work = sim.ledger.at_whole_step()
+        out["normal_damping"] = normal_damping
+        out["tangential_damping"] = tangential_damping
+        out["sliding"] = spring_work - out["tangential_elastic"]
+        out["boundary_work"] = boundary_work
+        out["total"] = stored + normal_damping + tangential_damping + out["sliding"] - boundary_work
     else:
         out["total"] = stored
     return out

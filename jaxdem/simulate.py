@@ -69,17 +69,30 @@ class System:
 
 @pytree_dataclass
 class Ledger:
-    """Cumulative work [J] since the start of the run (all scalars)."""
+    """Cumulative work [J] since the start of the run (all scalars).
+
+    Each field includes the whole work dt F_k . v_k of the latest force
+    evaluation, of which only half has reached the kinetic energy when the
+    step ends (the other half arrives with the next step's first half kick);
+    ``last`` keeps that latest increment so :func:`jaxdem.energies` can report
+    the balance at whole steps to O(dt^2) instead of O(dt).
+    """
 
     normal_damping: Array  # dissipated by normal dashpots
     tangential_damping: Array  # dissipated by tangential dashpots
     tangential_spring_work: Array  # done on the tangential springs (stored + slid)
     boundary_work: Array  # done on the particles by moving walls and driven particles
+    last: Array  # (4,) the latest step's increments of the four fields above
 
     @classmethod
     def zero(cls, dtype=float) -> "Ledger":
         z = jnp.zeros((), dtype)
-        return cls(z, z, z, z)
+        return cls(z, z, z, z, jnp.zeros(4, dtype))
+
+    def at_whole_step(self) -> tuple[Array, Array, Array, Array]:
+        """The four fields with the half of the latest increment not yet in the kinetic energy removed."""
+        h = 0.5 * self.last
+        return self.normal_damping - h[0], self.tangential_damping - h[1], self.tangential_spring_work - h[2], self.boundary_work - h[3]
 
 
 @pytree_dataclass
@@ -184,7 +197,10 @@ def _account(system: System, ledger: Ledger, state: State, idx: Array, inter: In
         bw = bw + dt * jnp.sum(inter.wall.force * walls.velocity[None])
         contact_force = contact_force + jnp.sum(inter.wall.force, axis=1)
     bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], contact_force * state.velocity, 0.0))
-    return Ledger(ledger.normal_damping + nd, ledger.tangential_damping + td, ledger.tangential_spring_work + ts, ledger.boundary_work + bw)
+    return Ledger(
+        ledger.normal_damping + nd, ledger.tangential_damping + td, ledger.tangential_spring_work + ts, ledger.boundary_work + bw,
+        jnp.stack([nd, td, ts, bw]),
+    )
 
 
 def _errors(state: State, nbrs, inter: Interactions) -> Array:

@@ -38,12 +38,13 @@ def test_undamped_frictionless_assembly_conserves_energy(dim):
 
 @pytest.mark.parametrize("dim", [2, 3])
 def test_damped_frictional_balance_closes(dim):
-    # the dissipated work is accumulated with the full-step velocities, which makes
-    # the balance second order in dt: 4e-5 at t_c/60, 2e-6 at t_c/240 (3D)
-    system, state = _box_scene(dim, friction=0.5, restitution=0.5, gravity=True, dt_fraction=1 / 120)
+    # dissipation is accumulated as dt F_k . v_k with full-step velocities and
+    # reported at whole steps, which makes the balance second order in dt:
+    # max error 3e-5 at t_c/60, 2e-6 at t_c/240, 1.2e-7 at t_c/960 (3D)
+    system, state = _box_scene(dim, friction=0.5, restitution=0.5, gravity=True, dt_fraction=1 / 100)
     sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius))
     e0 = float(jd.energies(system, sim)["total"])
-    sim, traj = jd.run(system, sim, 30_000, record_every=1000, record=("energy",))
+    sim, traj = jd.run(system, sim, 20_000, record_every=250, record=("energy",))
     dissipated = traj["energy_normal_damping"] + traj["energy_tangential_damping"] + traj["energy_sliding"]
     # a real test: most of the initial energy has been dissipated
     assert dissipated[-1] > 0.3 * e0
