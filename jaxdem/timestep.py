@@ -63,6 +63,8 @@ def _worst_pairs(system, state):
     used = np.unique(mat)
     for a in used:
         for b in used:
+            if len(m) < 2:
+                break  # a single particle has no particle-particle contacts
             pm = mats.pair(a, b)
             m_a, m_b = m[mat == a].min(), m[mat == b].min()
             r_a, r_b = r[mat == a].min(), r[mat == b].min()

@@ -38,6 +38,22 @@ class Contact(NamedTuple):
     active: Array  # () bool: a real body pair that overlaps
 
 
+#: overlaps below this fraction of R* are evaluated at the floor (see clamped_overlap)
+OVERLAP_FLOOR = 1e-12
+
+
+def clamped_overlap(c: Contact) -> Array:
+    """max(delta, 1e-12 R*): the overlap at which a law evaluates sqrt(delta) etc.
+
+    A clamp rather than a select: it is continuous at delta = 0 (so two copies
+    of the contact predicate that XLA rounds differently cannot disagree by
+    more than a negligible force), and its gradient stays finite off contact
+    (a floor at the smallest float underflows to zero on CPUs that flush
+    denormals, and sqrt'(0) = inf turns masked gradients into NaN).
+    """
+    return jnp.maximum(c.overlap, OVERLAP_FLOOR * c.radius)
+
+
 def cross(a: Array, b: Array) -> Array:
     """a x b for 3-vectors; for 2D, a and b are in-plane and the result is (1,)."""
     if a.shape[-1] == 3:

@@ -22,7 +22,7 @@ from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
 from ..materials import PairMaterial
-from .geometry import Contact
+from .geometry import Contact, clamped_overlap
 
 
 class NormalForce(NamedTuple):
@@ -108,8 +108,7 @@ class Hertz:
     clip_tensile: bool = static_field(default=False)
 
     def __call__(self, c: Contact, mat: PairMaterial) -> NormalForce:
-        # clamp (not select): continuous at delta = 0, finite gradient off contact
-        delta = jnp.maximum(c.overlap, jnp.finfo(c.overlap.dtype).tiny)
+        delta = clamped_overlap(c)
         root = jnp.sqrt(c.radius * delta)
         s_n = 2.0 * mat.young * root
         log_e = jnp.log(mat.restitution)

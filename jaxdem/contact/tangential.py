@@ -45,7 +45,7 @@ from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
 from ..materials import PairMaterial
-from .geometry import Contact
+from .geometry import Contact, clamped_overlap
 from .normal import NormalForce, damping_ratio
 
 
@@ -155,8 +155,7 @@ class Mindlin:
     damped: bool = static_field(default=True)
 
     def stiffness(self, c: Contact, mat: PairMaterial, normal: NormalForce) -> Array:
-        delta = jnp.maximum(c.overlap, jnp.finfo(c.overlap.dtype).tiny)  # finite gradient off contact; outputs are masked
-        return 8.0 * mat.shear * jnp.sqrt(c.radius * delta)
+        return 8.0 * mat.shear * jnp.sqrt(c.radius * clamped_overlap(c))
 
     def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, xi: Array, dt) -> TangentialForce:
         k_t = self.stiffness(c, mat, normal)

@@ -1,0 +1,133 @@
+"""Bad input gets a clear error naming the parameter; runtime failures name the step."""
+
+import logging
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from helpers import two_sphere_impact
+
+
+def _mats(**kw):
+    args = dict(young=1e7, poisson=0.3, density=2500.0, friction=0.5, restitution=0.5)
+    args.update(kw)
+    return jd.Materials.create(**args)
+
+
+@pytest.mark.parametrize(
+    "kw,match",
+    [
+        (dict(young=0.0), r"Materials.young must be > 0"),
+        (dict(young=-5.0), r"Materials.young must be > 0"),
+        (dict(poisson=0.5), r"Materials.poisson must be in \(-1, 0.5\)"),
+        (dict(poisson=-1.0), r"Materials.poisson must be in \(-1, 0.5\)"),
+        (dict(friction=-0.1), r"Materials.friction must be finite and >= 0"),
+        (dict(restitution=0.0), r"Materials.restitution must be in \(0, 1\]"),
+        (dict(restitution=1.2), r"Materials.restitution must be in \(0, 1\]"),
+        (dict(density=0.0), r"Materials.density must be finite and > 0"),
+    ],
+)
+def test_bad_material(kw, match):
+    with pytest.raises(ValueError, match=match):
+        _mats(**kw)
+
+
+def test_rigid_wall_material_is_allowed():
+    mats = jd.Materials.create([1e7, np.inf], [0.3, 0.3], [2500.0, 1.0])
+    pm = mats.pair(0, 1)
+    np.testing.assert_allclose(pm.young, 1e7 / (1 - 0.3**2))
+
+
+@pytest.mark.parametrize("radius,match", [(0.0, "radius must be finite and > 0"), (-1e-3, "radius must be finite and > 0"), (np.nan, "radius")])
+def test_bad_radius(radius, match):
+    with pytest.raises(ValueError, match=match):
+        jd.State.create(np.zeros((2, 3)) + [[0, 0, 0], [1, 0, 0]], [1e-3, radius], _mats())
+
+
+def test_nan_in_state_and_bad_mass():
+    with pytest.raises(ValueError, match=r"State.position must be finite"):
+        jd.State.create([[0.0, np.nan, 0.0]], 1e-3, _mats())
+    with pytest.raises(ValueError, match=r"State.velocity must be finite"):
+        jd.State.create([[0.0, 0.0, 0.0]], 1e-3, _mats(), velocity=[[np.inf, 0, 0]])
+    state = jd.State.create([[0.0, 0.0, 0.0]], 1e-3, _mats())
+    with pytest.raises(ValueError, match=r"State.mass must be finite and > 0"):
+        state.replace(mass=-state.mass).validate()
+    with pytest.raises(ValueError, match=r"material must be an index in \[0, 1\)"):
+        jd.State.create([[0.0, 0.0, 0.0]], 1e-3, _mats(), material=3)
+
+
+def test_dt_above_the_stable_limit_is_refused_with_the_limit():
+    system, state, search, ref = two_sphere_impact(0.2)
+    limit = jd.stable_step(system, state)
+    with pytest.raises(ValueError, match=r"dt = .* is above the stable limit .* s"):
+        jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state, search)
+    with pytest.raises(ValueError, match=r"dt must be finite and > 0"):
+        jd.init(system.replace(dt=jnp.asarray(-1.0)), state, search)
+    jd.init(system.replace(dt=jnp.asarray(0.5 * limit)), state, search)  # accepted
+
+
+def test_the_stable_limit_is_where_verlet_becomes_unstable():
+    """A sphere resting on a floor on a linear spring (gravity keeps it in contact):
+    just below 2 sqrt(m/k) the oscillation stays bounded, just above it grows."""
+    k, r = 1e3, 1e-3
+    mats = _mats(restitution=1.0)
+    state = jd.State.create([[0.0, 0.0, r]], r, mats, walls=jd.Planes.create([0, 0, 0], [0, 0, 1]))
+    m = float(state.mass[0])
+    delta_eq = m * 9.81 / k
+    state = state.replace(position=state.position.at[0, 2].set(r - 1.5 * delta_eq))
+    system = jd.System(jd.ContactModel(jd.LinearSpringDashpot(stiffness=jnp.asarray(k))), mats, jnp.asarray(1e-6), jnp.asarray([0, 0, -9.81]))
+    crit = float(jd.critical_step(m, k))
+    np.testing.assert_allclose(jd.stable_step(system, state), crit)
+    growth = {}
+    for f in (0.95, 1.05):
+        sys_f = system.replace(dt=jnp.asarray(f * crit))
+        sim = jd.init(sys_f, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True), check=False)
+        try:
+            _, traj = jd.run(sys_f, sim, 400, record_every=10, record=("position",))
+            amplitude = np.abs(traj["position"][:, 0, 2] - (r - delta_eq))
+            growth[f] = float(amplitude.max() / (0.5 * delta_eq))
+        except jd.SimulationError:
+            growth[f] = np.inf
+    assert growth[0.95] < 5 and growth[1.05] > 100
+
+
+def test_initial_overlaps_are_reported(caplog):
+    mats = _mats()
+    state = jd.State.create([[0, 0, 0], [1.9e-3, 0, 0], [10e-3, 0, 0]], 1e-3, mats)
+    assert jd.overlaps(state) == (1, pytest.approx(0.1))
+    system = jd.System(jd.ContactModel(jd.Hertz()), mats, jnp.asarray(1e-6))
+    with caplog.at_level(logging.WARNING, logger="jaxdem"):
+        jd.init(system, state)
+    assert "1 overlapping pairs; largest overlap delta/R = 0.1" in caplog.text
+
+
+def test_runaway_run_stops_with_the_step_and_keeps_completed_records():
+    """A far too soft contact at high speed: overlap beyond R/2 is caught, not a silent NaN."""
+    mats = _mats(young=1e3)
+    state = jd.State.create([[0, 0, 0], [2.0e-3, 0, 0]], 1e-3, mats, velocity=[[5.0, 0, 0], [-5.0, 0, 0]])
+    system = jd.System(jd.ContactModel(jd.Hertz()), mats, jnp.asarray(1e-6))
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True))
+    with pytest.raises(jd.SimulationError, match=r"stopped at step \d+: an overlap exceeded half") as err:
+        jd.run(system, sim, 1000, record_every=10, record=("position",))
+    step = err.value.step
+    assert 50 < step < 500  # delta = R/2 is reached after about 100 steps at 10 m/s
+    assert len(err.value.trajectory.step) == (step - 1) // 100 * 10
+
+
+def test_nan_in_the_run_is_detected():
+    system, state, search, _ = two_sphere_impact(0.2)
+    sim = jd.init(system, state, search)
+    bad = sim.replace(state=sim.state.replace(velocity=sim.state.velocity.at[0, 0].set(jnp.nan)))
+    with pytest.raises(jd.SimulationError, match="NaN or inf"):
+        jd.run(system, bad, 10)
+
+
+def test_bad_run_arguments():
+    system, state, search, _ = two_sphere_impact(0.2)
+    sim = jd.init(system, state, search)
+    with pytest.raises(ValueError, match="record: unknown field"):
+        jd.run(system, sim, 10, record=("positions",))
+    with pytest.raises(ValueError, match="must be a multiple of record_every"):
+        jd.run(system, sim, 10, record_every=3)
