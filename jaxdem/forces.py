@@ -84,4 +84,6 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         wall_history = wc.history
     if system.gravity is not None:
         force = force + state.mass[:, None] * system.gravity
+    if system.applied_force is not None:
+        force = force + system.applied_force
     return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force)

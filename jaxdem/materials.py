@@ -85,7 +85,13 @@ class Materials:
         require("Materials.restitution", self.restitution, lambda e: (e > 0) & (e <= 1), "in (0, 1]")
 
     def pair(self, mi: Array, mj: Array) -> PairMaterial:
-        """Effective properties for material indices ``mi`` and ``mj``."""
+        """Effective properties for material indices ``mi`` and ``mj``.
+
+        With a single material the result is a set of scalars (no per-contact
+        gathers: a one-material scene does not pay for mixing).
+        """
+        if self.count == 1:
+            mi = mj = 0
         ei, ej = self.young[mi], self.young[mj]
         vi, vj = self.poisson[mi], self.poisson[mj]
         young = 1.0 / ((1 - vi**2) / ei + (1 - vj**2) / ej)

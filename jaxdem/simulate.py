@@ -57,6 +57,7 @@ class System:
       materials: material table.
       dt: time step [s].
       gravity: (dim,) acceleration [m/s^2] or ``None``.
+      applied_force: (N, dim) constant external force on each particle [N], or ``None``.
       track_energy: accumulate the work of dashpots, sliding and boundaries.
     """
 
@@ -64,6 +65,7 @@ class System:
     materials: Materials
     dt: Array
     gravity: Array | None = None
+    applied_force: Array | None = None
     track_energy: bool = static_field(default=False)
 
 
@@ -81,7 +83,7 @@ class Ledger:
     normal_damping: Array  # dissipated by normal dashpots
     tangential_damping: Array  # dissipated by tangential dashpots
     tangential_spring_work: Array  # done on the tangential springs (stored + slid)
-    boundary_work: Array  # done on the particles by moving walls and driven particles
+    boundary_work: Array  # done on the particles by moving walls, driven particles and applied forces
     last: Array  # (4,) the latest step's increments of the four fields above
 
     @classmethod
@@ -197,6 +199,8 @@ def _account(system: System, ledger: Ledger, state: State, idx: Array, inter: In
         bw = bw + dt * jnp.sum(inter.wall.force * walls.velocity[None])
         contact_force = contact_force + jnp.sum(inter.wall.force, axis=1)
     bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], contact_force * state.velocity, 0.0))
+    if system.applied_force is not None:
+        bw = bw + dt * jnp.sum(jnp.where(state.driven[:, None], 0.0, system.applied_force * state.velocity))
     return Ledger(
         ledger.normal_damping + nd, ledger.tangential_damping + td, ledger.tangential_spring_work + ts, ledger.boundary_work + bw,
         jnp.stack([nd, td, ts, bw]),

@@ -181,3 +181,29 @@ def test_sliding_sphere_ends_rolling(dim, gyration, thickness):
     # v + w x (-a e_z) = 0  ->  v_x = a w_y (3D), v_x = -a w (2D, w about the out-of-plane axis)
     rolling = spin * arm if dim == 3 else -spin * arm
     assert abs(rolling / vx - 1) < 1e-3
+
+
+def test_moving_wall_and_applied_force_do_the_boundary_work():
+    """An elastic wall moving at u hits a sphere at rest: it leaves at 2u (wall frame:
+    v -> -v); the kinetic energy gained equals the wall's work in the ledger. A
+    constant applied force accelerates a free particle exactly (Verlet is exact
+    for constant forces) and its work is booked as boundary work too."""
+    mats = jd.Materials.create(1e7, 0.3, 2500.0, restitution=1.0)
+    r, u = 1e-3, 0.1
+    wall = jd.Planes.create([0.0, 0.0, -1e-5], [0.0, 0.0, 1.0], velocity=[0.0, 0.0, u])
+    applied = jnp.array([[1e-6, 0.0, 0.0]])
+    state = jd.State.create([[0.0, 0.0, r]], r, mats, walls=wall)
+    system = jd.System(jd.ContactModel(jd.Hertz()), mats, jnp.asarray(1e-7), applied_force=applied, track_energy=True)
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True))
+    n = 20_000
+    sim, traj = jd.run(system, sim, n, record_every=n // 4, record=("energy", "wall_position"))
+    v = np.asarray(sim.state.velocity[0])
+    m = float(state.mass[0])
+    t = n * 1e-7
+    np.testing.assert_allclose(v[2], 2 * u, rtol=1e-5)
+    np.testing.assert_allclose(v[0], 1e-6 / m * t, rtol=1e-10)
+    np.testing.assert_allclose(traj["wall_position"][-1, 0, 2], -1e-5 + u * t, rtol=1e-12)
+    e = {k: traj[k][-1] for k in traj.fields}
+    np.testing.assert_allclose(e["energy_boundary_work"], 0.5 * m * np.sum(v**2), rtol=1e-5)
+    # the balance: stored + dissipated - boundary work = initial total (zero)
+    assert abs(e["energy_total"]) < 1e-5 * e["energy_kinetic_translational"]

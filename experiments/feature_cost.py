@@ -1,0 +1,53 @@
+"""What each feature costs per step (settle scene, a = 8, N = 1,024, float64, CPU).
+
+    python experiments/feature_cost.py      # prints a markdown table
+
+Every variant starts from the same state: the settle scene after 5,000 steps
+(particles falling and colliding), and runs 2,000 timed steps after a warm-up.
+"""
+
+from __future__ import annotations
+
+import time
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+
+import jaxdem as jd  # noqa: E402
+from jaxdem import scenes, simulate  # noqa: E402
+
+
+def timed(system, sim, n=2000, **kw):
+    jd.run(system, sim, 500, **{k: v for k, v in kw.items() if k != "record_every"}, **({"record_every": kw["record_every"]} if "record_every" in kw else {}))
+    t0 = time.perf_counter()
+    out, _ = jd.run(system, sim, n, **kw)
+    jax.block_until_ready(out.state.position)
+    return (time.perf_counter() - t0) / n * 1e3
+
+
+def main():
+    system, state, search = scenes.settle(8)
+    sim = jd.init(system, state, search)
+    sim = simulate.reallocate(sim, max(0, 16 - sim.neighbours.idx.shape[1]))
+    sim, _ = jd.run(system, sim, 5000)
+    rows = [("Hertz + Mindlin, walls, gravity (settle)", timed(system, sim))]
+    frictionless = system.replace(model=jd.ContactModel(jd.Hertz()))
+    rows.append(("frictionless (no tangential law, no rotation)", timed(frictionless, jd.init(frictionless, sim.state, search, check=False))))
+    no_walls = sim.replace(state=sim.state.replace(walls=None), wall_history=None, wall_force=None)
+    rows.append(("no walls", timed(system, no_walls)))
+    no_gravity = system.replace(gravity=None)
+    rows.append(("no gravity", timed(no_gravity, sim)))
+    energy = system.replace(track_energy=True)
+    rows.append(("+ energy bookkeeping", timed(energy, jd.init(energy, sim.state, search, check=False))))
+    rows.append(("+ recording positions every 10 steps", timed(system, sim, record_every=10, record=("position",))))
+    rows.append(("+ recording contacts every 100 steps", timed(system, sim, record_every=100, record=("contacts",))))
+    base = rows[0][1]
+    print("| variant | ms / step | relative |\n|---|---|---|")
+    for name, ms in rows:
+        print(f"| {name} | {ms:.3f} | {ms / base:.2f} |")
+
+
+if __name__ == "__main__":
+    main()

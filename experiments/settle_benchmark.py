@@ -1,0 +1,96 @@
+"""The settle benchmark (shared/BENCHMARKS.md) with jaxdem, float32 and float64.
+
+    python experiments/settle_benchmark.py 8 16        # lattice sizes a (N = 2 a^3)
+    python experiments/settle_benchmark.py 16 --precision 32 --steps 20000
+
+Writes one JSON line per run to experiments/results/settle.jsonl: loop time
+of the 20,000 steps (compile time measured separately), particle-steps per
+second, and the code-independent final-state summary of the peers' post.py
+(mean/max height, coordination from positive overlaps, kinetic energy).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import platform
+import sys
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+import numpy as np  # noqa: E402
+from scipy.spatial import cKDTree  # noqa: E402
+
+import jaxdem as jd  # noqa: E402
+from jaxdem import scenes, simulate  # noqa: E402
+
+
+def summarize(state, width):
+    """Same quantities as shared/peers/settle/post.py."""
+    x = np.asarray(state.position, dtype=float)
+    v = np.asarray(state.velocity, dtype=float)
+    w = np.asarray(state.angular_velocity, dtype=float)
+    r = np.asarray(state.radius, dtype=float)
+    m = np.asarray(state.mass, dtype=float)
+    pairs = cKDTree(x).query_pairs(2.0 * r.max(), output_type="ndarray")
+    dist = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
+    npp = int(np.sum(r[pairs[:, 0]] + r[pairs[:, 1]] - dist > 0))
+    return dict(
+        N=len(r), zmean=float(x[:, 2].mean()), zmax=float(x[:, 2].max()),
+        ke_trans=float(np.sum(0.5 * m * np.sum(v * v, 1))), ke_rot=float(np.sum(0.5 * 0.4 * m * r * r * np.sum(w * w, 1))),
+        cn_pp=2.0 * npp / len(r),
+    )
+
+
+def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int):
+    dtype = jnp.float64 if precision == 64 else jnp.float32
+    system, state, search = scenes.settle(a, dtype=dtype)
+    sim = jd.init(system, state, search)
+    k0 = sim.neighbours.idx.shape[1]
+    if k0 < capacity:  # a settled pack needs ~16 slots; size the list once instead of overflowing
+        sim = simulate.reallocate(sim, capacity - k0)
+    # warm-up: compile the chunk and run it once from the initial state (result discarded)
+    t0 = time.perf_counter()
+    warm, _ = jd.run(system, sim, chunk, record_every=chunk, records_per_chunk=1)
+    jax.block_until_ready(warm.state.position)
+    warm_s = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sim, _ = jd.run(system, sim, steps, record_every=chunk, records_per_chunk=1)
+    jax.block_until_ready(sim.state.position)
+    loop = time.perf_counter() - t0  # includes re-runs after a neighbour-list overflow, if any
+    compile_s = max(warm_s - loop * chunk / steps, 0.0)
+    out = dict(
+        code="jaxdem", version=jd.__version__, precision=precision, a=a, steps=steps, chunk=chunk,
+        compile_s=round(compile_s, 2), loop_s=round(loop, 2), particle_steps_per_s=state.count * steps / loop,
+        K=int(sim.neighbours.idx.shape[1]), date=datetime.date.today().isoformat(), machine=platform.processor() or platform.machine(),
+        jax=jax.__version__, devices=str(jax.devices()),
+    )
+    out.update(summarize(sim.state, a * scenes.SETTLE_SPACING))
+    return out
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("sizes", type=int, nargs="+")
+    p.add_argument("--precision", type=int, nargs="+", default=[32, 64])
+    p.add_argument("--steps", type=int, default=20_000)
+    p.add_argument("--chunk", type=int, default=1_000)
+    p.add_argument("--capacity", type=int, default=16)
+    p.add_argument("--out", default=str(Path(__file__).parent / "results" / "settle.jsonl"))
+    args = p.parse_args(argv)
+    for a in args.sizes:
+        for precision in args.precision:
+            res = run_one(a, precision, args.steps, args.chunk, args.capacity)
+            line = json.dumps(res)
+            print(line, flush=True)
+            with open(args.out, "a") as f:
+                f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    sys.exit(main())
