@@ -1,6 +1,7 @@
 """``jaxdem`` command line.
 
     jaxdem run                    # the built-in default scene (a small settle run)
+    jaxdem run configs/settle.toml
     jaxdem run --size 8 --steps 20000 --precision 32 --out results/
     jaxdem info results/settle.h5
 """
@@ -15,7 +16,38 @@ import time
 from pathlib import Path
 
 
+#: keys of a run config (TOML) and their types; CLI flags override the file
+CONFIG_KEYS = {"scene": str, "size": int, "steps": int, "dt": float, "records": int, "precision": int, "out": str}
+DEFAULTS = {"scene": "settle", "size": 5, "steps": 10_000, "dt": 1.0e-5, "records": 20, "precision": 64, "out": "jaxdem-output"}
+
+
+def load_config(path) -> dict:
+    """Read a run config, naming any unknown key or wrong type."""
+    import tomllib
+
+    with open(path, "rb") as f:
+        cfg = tomllib.load(f)
+    for key, value in cfg.items():
+        if key not in CONFIG_KEYS:
+            raise SystemExit(f"{path}: unknown key '{key}'; allowed: {', '.join(CONFIG_KEYS)}")
+        kind = CONFIG_KEYS[key]
+        if not isinstance(value, kind) or isinstance(value, bool) or (kind is float and not isinstance(value, (int, float))):
+            raise SystemExit(f"{path}: '{key}' must be {kind.__name__}; got {value!r}")
+    if cfg.get("scene", "settle") != "settle":
+        raise SystemExit(f"{path}: scene must be 'settle' (the only built-in scene so far); got {cfg['scene']!r}")
+    if cfg.get("precision", 64) not in (32, 64):
+        raise SystemExit(f"{path}: precision must be 32 or 64; got {cfg['precision']!r}")
+    return cfg
+
+
 def _run(args) -> int:
+    cfg = dict(DEFAULTS)
+    if args.config:
+        cfg.update(load_config(args.config))
+    for key in CONFIG_KEYS:
+        if getattr(args, key, None) is not None:
+            cfg[key] = getattr(args, key)
+    args = argparse.Namespace(**cfg)
     import jax
 
     jax.config.update("jax_enable_x64", args.precision == 64)
@@ -59,12 +91,13 @@ def main(argv=None) -> int:
     parser = argparse.ArgumentParser(prog="jaxdem", description="Differentiable DEM for geomechanics")
     sub = parser.add_subparsers(dest="command")
     run = sub.add_parser("run", help="run a scene (default: the built-in settle scene)")
-    run.add_argument("--size", type=int, default=5, help="lattice size a: N = 2 a^3 spheres (default 5)")
-    run.add_argument("--steps", type=int, default=10_000, help="time steps (default 10000)")
-    run.add_argument("--dt", type=float, default=1.0e-5, help="time step [s] (default 1e-5)")
-    run.add_argument("--records", type=int, default=20, help="number of records (default 20)")
-    run.add_argument("--precision", type=int, choices=(32, 64), default=64)
-    run.add_argument("--out", default="jaxdem-output", help="output folder (default jaxdem-output)")
+    run.add_argument("config", nargs="?", help="a run config (TOML, see configs/settle.toml); default: the built-in scene")
+    run.add_argument("--size", type=int, help="lattice size a: N = 2 a^3 spheres (default 5)")
+    run.add_argument("--steps", type=int, help="time steps (default 10000)")
+    run.add_argument("--dt", type=float, help="time step [s] (default 1e-5)")
+    run.add_argument("--records", type=int, help="number of records (default 20)")
+    run.add_argument("--precision", type=int, choices=(32, 64))
+    run.add_argument("--out", help="output folder (default jaxdem-output)")
     run.set_defaults(func=_run)
     info = sub.add_parser("info", help="describe a results file")
     info.add_argument("file")

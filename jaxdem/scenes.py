@@ -50,7 +50,7 @@ def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool
     walls = box_walls([0.0, 0.0, 0.0], [width, width, 0.0], open_top=True)
     state = State.create(jnp.asarray(pos, dtype), SETTLE_RADIUS, mats, velocity=jnp.asarray(vel, dtype), walls=walls)
     state = _cast(state, dtype)
-    system = System(ContactModel(Hertz(), Mindlin()), _cast(mats, dtype), jnp.asarray(dt, dtype), jnp.asarray([0.0, 0.0, -9.81], dtype), track_energy)
+    system = System(ContactModel(Hertz(), Mindlin()), _cast(mats, dtype), jnp.asarray(dt, dtype), gravity=jnp.asarray([0.0, 0.0, -9.81], dtype), track_energy=track_energy)
     height = 2 * a * SETTLE_SPACING
     search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=[width, width, height])
     return system, state, search

@@ -120,6 +120,10 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     Validates the state and refuses a dt above the stable limit
     (:func:`jaxdem.timestep.check_step`); reports initial overlaps in the log.
     """
+    if system.applied_force is not None and jnp.shape(system.applied_force) != state.position.shape:
+        raise ValueError(f"System.applied_force must have the shape of the positions {state.position.shape}; got {jnp.shape(system.applied_force)}")
+    if system.gravity is not None and jnp.shape(system.gravity) != (state.dim,):
+        raise ValueError(f"System.gravity must have shape ({state.dim},); got {jnp.shape(system.gravity)}")
     if check:
         state.validate()
         system.materials.validate()

@@ -42,3 +42,18 @@ def test_readme_example_runs():
     env = {}
     exec(compile(code, "README.md", "exec"), env)
     np.testing.assert_allclose(float(env["jax"].grad(env["rebound"])(0.6)), 0.2, rtol=0.05)
+
+
+def test_config_file_and_its_errors(tmp_path):
+    cfg = tmp_path / "run.toml"
+    cfg.write_text('size = 2\nsteps = 100\nrecords = 2\n')
+    assert cli.main(["run", str(cfg), "--out", str(tmp_path / "o")]) == 0
+    assert io.open(tmp_path / "o" / "settle.h5").sizes["time"] == 2
+    import pytest
+
+    cfg.write_text('size = 2\nstep = 100\n')
+    with pytest.raises(SystemExit, match="unknown key 'step'"):
+        cli.main(["run", str(cfg)])
+    cfg.write_text('size = "big"\n')
+    with pytest.raises(SystemExit, match="'size' must be int"):
+        cli.main(["run", str(cfg)])

@@ -1,0 +1,53 @@
+"""Run the settle scene in LIGGGHTS (Debian package) and record its figures.
+
+    apt-get install -y liggghts
+    python experiments/peers.py 8 16          # or: --collect DIR to parse an existing run
+
+Runs shared/peers/settle/run_peers.sh (the same initial state as jaxdem's
+settle scene) one size after the other and appends one JSON line per run to
+experiments/results/peers.jsonl: loop time of the 20,000 steps and the
+code-independent final-state summary (post.py).
+"""
+
+from __future__ import annotations
+
+import argparse
+import datetime
+import json
+import os
+import re
+import subprocess
+from pathlib import Path
+
+HERE = Path(__file__).parent
+DECKS = HERE.parents[1] / "shared" / "peers" / "settle"
+
+
+def collect(run_dir: Path, a: int, peer: str = "liggghts") -> dict:
+    d = run_dir / f"out-a{a}" / peer
+    log = (d / "stdout.txt").read_text() + (d / "log.txt").read_text() if (d / "log.txt").exists() else (d / "stdout.txt").read_text()
+    loop = float(re.search(r"Loop time of ([0-9.e+-]+) on \d+ procs for [1-9]\d* steps", log).group(1))
+    summary = json.loads((d / "summary.json").read_text())
+    n = summary["N"]
+    return dict(code=peer, a=a, steps=20000, loop_s=loop, particle_steps_per_s=n * 20000 / loop, date=datetime.date.today().isoformat(), **summary)
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("sizes", type=int, nargs="+")
+    p.add_argument("--collect", help="parse the outputs already in this folder instead of running")
+    p.add_argument("--out", default=str(HERE / "results" / "peers.jsonl"))
+    args = p.parse_args(argv)
+    run_dir = Path(args.collect) if args.collect else Path(os.environ.get("TMPDIR", "/tmp")) / "jaxdem-peers"
+    for a in args.sizes:
+        if not args.collect:
+            run_dir.mkdir(parents=True, exist_ok=True)
+            subprocess.run(["bash", str(DECKS / "run_peers.sh"), str(a)], cwd=run_dir, env={**os.environ, "PEERS": "liggghts"}, check=True)
+        line = json.dumps(collect(run_dir, a))
+        print(line)
+        with open(args.out, "a") as f:
+            f.write(line + "\n")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,74 @@
+"""Write docs/performance.md from experiments/results/{settle,peers}.jsonl.
+
+    python experiments/performance_report.py
+"""
+
+from __future__ import annotations
+
+import json
+import platform
+from pathlib import Path
+
+HERE = Path(__file__).parent
+
+
+def load(name):
+    path = HERE / "results" / name
+    return [json.loads(line) for line in path.read_text().splitlines() if line.strip()] if path.exists() else []
+
+
+def main():
+    jd_rows, peer_rows = load("settle.jsonl"), load("peers.jsonl")
+    latest = {}
+    for r in jd_rows:
+        latest[(r["a"], r["precision"])] = r
+    peers = {}
+    for r in peer_rows:
+        peers[(r["code"], r["a"])] = r
+    lines = [
+        "# Performance: the settle benchmark",
+        "",
+        "Scene: shared/BENCHMARKS.md \"settle\" (monodisperse Hertz-Mindlin spheres with history, 5 walls, gravity, "
+        "dt = 1e-5 s, 20,000 steps, the peers' exact initial state). jaxdem: `python experiments/settle_benchmark.py 8 16`; "
+        "LIGGGHTS-PUBLIC 3.8.0 (Debian package, one process): `python experiments/peers.py 8 16`; this page: "
+        "`python experiments/performance_report.py`.",
+        "",
+        f"Machine: this project's CI-class machine, 2 vCPUs ({platform.processor() or platform.machine()}, Intel Xeon), no GPU, "
+        "jax on CPU; every figure below measured in the same session on 2026-12-12, one run after the other.",
+        "",
+        "| code | precision | N | loop time [s] | particle-steps/s | compile [s] | mean z [mm] | max z [mm] | coordination (pp) | kinetic energy [J] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for a in sorted({k[0] for k in latest} | {k[1] for k in peers}):
+        for code in ("liggghts",):
+            r = peers.get((code, a))
+            if r:
+                lines.append(f"| LIGGGHTS 3.8.0 (1 core) | float64 | {r['N']:,} | {r['loop_s']:.1f} | {r['particle_steps_per_s']:.2e} | — | "
+                             f"{1e3 * r['zmean']:.3f} | {1e3 * r['zmax']:.2f} | {r['cn_pp']:.2f} | {r['ke_trans'] + r['ke_rot']:.2e} |")
+        for prec in (32, 64):
+            r = latest.get((a, prec))
+            if r:
+                lines.append(f"| jaxdem {r['version']} (CPU, 2 cores) | float{prec} | {r['N']:,} | {r['loop_s']:.1f} | {r['particle_steps_per_s']:.2e} | "
+                             f"{r['compile_s']:.1f} | {1e3 * r['zmean']:.3f} | {1e3 * r['zmax']:.2f} | {r['cn_pp']:.2f} | {r['ke_trans'] + r['ke_rot']:.2e} |")
+    lines += [""]
+    for a in sorted({k[0] for k in latest}):
+        p = peers.get(("liggghts", a))
+        for prec in (32, 64):
+            r = latest.get((a, prec))
+            if p and r:
+                lines.append(
+                    f"- N = {r['N']:,}, float{prec}: jaxdem is {p['particle_steps_per_s'] / r['particle_steps_per_s']:.1f}x slower than LIGGGHTS; "
+                    f"mean height {100 * (r['zmean'] / p['zmean'] - 1):+.2f} % and coordination {100 * (r['cn_pp'] / p['cn_pp'] - 1):+.1f} % against it "
+                    f"(targets: within 1 % and 3 %; the peers' own spread is ~0.3 % and ~1 %, shared/BENCHMARKS.md)."
+                )
+    out = Path(__file__).parents[1] / "docs" / "performance.md"
+    extra = (Path(__file__).parents[1] / "docs" / "performance_notes.md")
+    text = "\n".join(lines) + "\n"
+    if extra.exists():
+        text += "\n" + extra.read_text()
+    out.write_text(text)
+    print(text)
+
+
+if __name__ == "__main__":
+    main()
