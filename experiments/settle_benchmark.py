@@ -54,16 +54,17 @@ def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int):
     k0 = sim.neighbours.idx.shape[1]
     if k0 < capacity:  # a settled pack needs ~16 slots; size the list once instead of overflowing
         sim = simulate.reallocate(sim, capacity - k0)
-    # warm-up: compile the chunk and run it once from the initial state (result discarded)
+    # compile time: the chunk compiled ahead of time on its own
     t0 = time.perf_counter()
+    simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=()).compile()
+    compile_s = time.perf_counter() - t0
+    # warm-up: let jit compile and run the chunk once from the initial state (result discarded)
     warm, _ = jd.run(system, sim, chunk, record_every=chunk, records_per_chunk=1)
     jax.block_until_ready(warm.state.position)
-    warm_s = time.perf_counter() - t0
     t0 = time.perf_counter()
     sim, _ = jd.run(system, sim, steps, record_every=chunk, records_per_chunk=1)
     jax.block_until_ready(sim.state.position)
     loop = time.perf_counter() - t0  # includes re-runs after a neighbour-list overflow, if any
-    compile_s = max(warm_s - loop * chunk / steps, 0.0)
     out = dict(
         code="jaxdem", version=jd.__version__, precision=precision, a=a, steps=steps, chunk=chunk,
         compile_s=round(compile_s, 2), loop_s=round(loop, 2), particle_steps_per_s=state.count * steps / loop,
