@@ -24,6 +24,23 @@ import jaxdem as jd  # noqa: E402
 from helpers import sphere_wall_impact, two_sphere_impact  # noqa: E402
 from test_energy import _box_scene  # noqa: E402
 
+READING = """
+## Reading the tables
+
+- Restitution converges at first order in dt (the step in which contact begins
+  and ends is where the discretisation shows); strongly damped contacts need
+  smaller steps: e >= 0.3 is within 0.2 % at dt <= 0.01 t_c, e = 0.1 needs
+  dt <= 0.005 t_c for 1 % and t_c/500 for 0.5 %. At coarse steps the error is not
+  monotone (where the contact starts inside a step matters).
+- Clipping the tensile tail (`Hertz(clip_tensile=True)`) raises the achieved
+  restitution, strongly for small e (0.1 -> 0.25, 0.3 -> 0.40).
+- The elastic Hertz impact converges at second order in f64 (overlap and force
+  errors fall 4x per halving of dt). In float32 the errors stop falling at about
+  2e-4 (overlap, force) and 4e-4 (rebound): the overlap (6e-6 m) is resolved by
+  float32 coordinates of size 1e-2 m only to ~1e-9 m per step.
+- The energy balance of a damped frictional assembly is second order (4x per halving).
+"""
+
 FRACTIONS = [0.2, 0.1, 0.05, 0.02, 0.01, 0.005, 0.002]
 
 
@@ -92,6 +109,7 @@ def main():
         lines.append(f"| 1/{round(1 / f)} | {balance(f):.1e} |")
     lines += ["", "Undamped, frictionless: total energy conserved to < 1e-6 over 1e5 steps at t_c/500 (tests/test_energy.py); "
               "the error is the bounded O(dt^2) oscillation of velocity Verlet (4e-5 at t_c/60, 1e-5 at t_c/120).", ""]
+    lines += READING.splitlines()
     out = Path(__file__).parents[1] / "docs" / "accuracy.md"
     out.write_text("\n".join(lines))
     print("\n".join(lines))
