@@ -207,3 +207,16 @@ def test_moving_wall_and_applied_force_do_the_boundary_work():
     np.testing.assert_allclose(e["energy_boundary_work"], 0.5 * m * np.sum(v**2), rtol=1e-5)
     # the balance: stored + dissipated - boundary work = initial total (zero)
     assert abs(e["energy_total"]) < 1e-5 * e["energy_kinetic_translational"]
+
+
+def test_history_is_dropped_when_the_contact_opens():
+    from helpers import two_sphere_impact
+
+    system, state, search, ref = two_sphere_impact(0.2, restitution=0.7, dt_fraction=0.01, tangential=jd.Mindlin(), friction=0.3)
+    state = state.replace(velocity=state.velocity.at[0, 1].set(0.1))  # oblique: tangential motion at the contact
+    sim = jd.init(system, state, search)
+    during, _ = jd.run(system, sim, 50)
+    assert float(jnp.abs(during.history).max()) > 0
+    after, _ = jd.run(system, during, 100)
+    assert float(after.state.position[1, 0] - after.state.position[0, 0]) > 2 * 0.01  # separated
+    assert float(jnp.abs(after.history).max()) == 0.0

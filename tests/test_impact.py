@@ -79,6 +79,14 @@ def test_damped_restitution(law, e):
     assert abs(measured / e - 1) < 5e-3, measured
 
 
+def test_damped_restitution_float32_tier():
+    system, state, search, _ = two_sphere_impact(0.2, restitution=0.5, dt_fraction=0.002, dtype=jnp.float32)
+    sim, _ = jd.run(system, jd.init(system, state, search), 1000)
+    v = np.asarray(sim.state.velocity, dtype=float)
+    assert sim.state.velocity.dtype == jnp.float32
+    assert abs((v[1, 0] - v[0, 0]) / 0.2 / 0.5 - 1) < 3e-3
+
+
 def test_clipping_the_tensile_tail_raises_restitution():
     out = {}
     for clip in (False, True):
