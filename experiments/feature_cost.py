@@ -13,14 +13,13 @@ import time
 import jax
 
 jax.config.update("jax_enable_x64", True)
-import jax.numpy as jnp  # noqa: E402
 
 import jaxdem as jd  # noqa: E402
 from jaxdem import scenes, simulate  # noqa: E402
 
 
 def timed(system, sim, n=2000, **kw):
-    jd.run(system, sim, 500, **{k: v for k, v in kw.items() if k != "record_every"}, **({"record_every": kw["record_every"]} if "record_every" in kw else {}))
+    jd.run(system, sim, 500, **kw)  # warm-up: compiles this variant
     t0 = time.perf_counter()
     out, _ = jd.run(system, sim, n, **kw)
     jax.block_until_ready(out.state.position)

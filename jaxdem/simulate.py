@@ -32,7 +32,7 @@ from jax import Array
 from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
-from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, SimulationError, describe
+from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, SimulationError
 from .forces import Interactions, interactions, particle_pairs, wall_pairs
 from .integrate import drift, half_kick
 from .materials import Materials

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -11,10 +10,6 @@ from jaxdem.scenes import _cast
 
 # the impact scene of shared/BENCHMARKS.md
 R, E, NU, RHO = 0.01, 7.0e10, 0.3, 2600.0
-
-#: per-dtype tolerances (float32 has its own tier)
-DTYPES = [jnp.float64, jnp.float32]
-
 
 def cast(tree, dtype):
     return _cast(tree, dtype)
@@ -49,13 +44,6 @@ def sphere_wall_impact(speed, restitution=1.0, dt_fraction=0.01, dtype=jnp.float
     system = jd.System(jd.ContactModel(jd.Hertz()), mats, jnp.asarray(dt_fraction * tc))
     search = jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True)
     return cast(system, dtype), cast(state, dtype), search, dict(m=m_eff, r=R, e=e_eff, tc=tc)
-
-
-def crossing_time(t, y):
-    """Times where y changes sign, linearly interpolated between samples."""
-    s = np.signbit(y)
-    k = np.nonzero(s[1:] != s[:-1])[0]
-    return t[k] - y[k] * (t[k + 1] - t[k]) / (y[k + 1] - y[k])
 
 
 def random_cluster(n, dim, key=0, polydispersity=1.0, packing=0.5, radius=1e-3, inflate=1.05):

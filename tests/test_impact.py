@@ -5,7 +5,7 @@ import numpy as np
 import pytest
 
 import jaxdem as jd
-from helpers import crossing_time, sphere_wall_impact, two_sphere_impact
+from helpers import sphere_wall_impact, two_sphere_impact
 
 # peers' figures (shared/BENCHMARKS.md): two spheres at 0.2 m/s; sphere on a wall at 0.2 m/s
 BENCH = {"pair": (8.2791e-5, 5.62627e-6, 48.393), "wall": (9.5102e-5, 6.46289e-6, 84.257)}
@@ -24,7 +24,7 @@ def _impact(kind, dtype, dt_fraction=0.01, restitution=1.0):
         overlap, force = traj["contact_overlap"][:, 0, 0], traj["contact_normal_force"][:, 0, 0]
         speed_in, speed_out = 0.2, traj["velocity"][-1, 1, 0] - traj["velocity"][-1, 0, 0]
     else:
-        overlap, force = traj["wall_overlap"][:, 0, 0], -traj["wall_contact_force"][:, 0, 0, -1] * -1
+        overlap, force = traj["wall_overlap"][:, 0, 0], traj["wall_contact_force"][:, 0, 0, -1]  # the floor pushes +z
         speed_in, speed_out = 0.2, traj["velocity"][-1, 0, -1]
     # signed overlap for the end-of-contact time: the gap after separation is negative overlap
     t = np.concatenate([[0.0], traj.time])
