@@ -22,14 +22,20 @@ def _box_scene(dim, friction, restitution, gravity, n=40, seed=0, speed=0.3, dt_
     return system, state
 
 
+def _energy_run(system, state, n_steps, every):
+    """Initial total energy, and the energy records of an n_steps run."""
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius))
+    e0 = float(jd.energies(system, sim)["total"])
+    _, traj = jd.run(system, sim, n_steps, record_every=every, record=("energy",))
+    return e0, traj
+
+
 @pytest.mark.parametrize("dim", [2, 3])
 def test_undamped_frictionless_assembly_conserves_energy(dim):
     # velocity Verlet's energy error is bounded and O(dt^2): dt = t_c/500 of the
     # fastest collisions keeps it below 1e-6 (t_c/120 gives 1e-5, t_c/60 4e-5)
     system, state = _box_scene(dim, friction=0.0, restitution=1.0, gravity=False, dt_fraction=1 / 500)
-    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius))
-    e0 = float(jd.energies(system, sim)["total"])
-    sim, traj = jd.run(system, sim, 100_000, record_every=500, record=("energy",))
+    e0, traj = _energy_run(system, state, 100_000, 500)
     total = traj["energy_total"]
     collisions_happened = traj["energy_normal_elastic"].max() > 0
     assert collisions_happened
@@ -42,9 +48,7 @@ def test_damped_frictional_balance_closes(dim):
     # reported at whole steps, which makes the balance second order in dt:
     # max error 3e-5 at t_c/60, 2e-6 at t_c/240, 1.2e-7 at t_c/960 (3D)
     system, state = _box_scene(dim, friction=0.5, restitution=0.5, gravity=True, dt_fraction=1 / 100)
-    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius))
-    e0 = float(jd.energies(system, sim)["total"])
-    sim, traj = jd.run(system, sim, 20_000, record_every=250, record=("energy",))
+    e0, traj = _energy_run(system, state, 20_000, 250)
     dissipated = traj["energy_normal_damping"] + traj["energy_tangential_damping"] + traj["energy_sliding"]
     # a real test: most of the initial energy has been dissipated
     assert dissipated[-1] > 0.3 * e0
