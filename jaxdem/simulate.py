@@ -309,7 +309,7 @@ def _stack(chunks: list[dict]) -> dict:
     out = {}
     for name in chunks[0]:
         parts = [c[name] for c in chunks]
-        if name.startswith("contact_") or name == "contact_index":
+        if name.startswith("contact_"):  # per-slot arrays: K may have grown on reallocation
             k = max(p.shape[2] for p in parts)
             fill = -1 if name == "contact_index" else 0
             parts = [np.pad(p, [(0, 0), (0, 0), (0, k - p.shape[2])] + [(0, 0)] * (p.ndim - 3), constant_values=fill) for p in parts]
@@ -317,6 +317,10 @@ def _stack(chunks: list[dict]) -> dict:
     if "contact_index" in out:
         out["contact_index"] = np.where(out["contact_index"] >= out["contact_index"].shape[1], -1, out["contact_index"])
     return out
+
+
+def _trajectory(times: list, steps: list, chunks: list) -> Trajectory:
+    return Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
 
 
 def reallocate(sim: SimState, extra_capacity: int) -> SimState:
@@ -385,9 +389,8 @@ def run(
             sim = reallocate(sim, extra)
             continue
         if code:
-            partial_traj = Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
             err = SimulationError(code, int(new.error_step))
-            err.trajectory = partial_traj
+            err.trajectory = _trajectory(times, steps, chunks)
             raise err
         sim = new
         chunk = jax.tree.map(np.asarray, obs)
@@ -399,5 +402,4 @@ def run(
             bar.update(n * every)
     if bar is not None:
         bar.close()
-    traj = Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
-    return sim, traj
+    return sim, _trajectory(times, steps, chunks)
