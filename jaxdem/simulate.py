@@ -314,8 +314,15 @@ def _stack(chunks: list[dict]) -> dict:
             fill = -1 if name == "contact_index" else 0
             parts = [np.pad(p, [(0, 0), (0, 0), (0, k - p.shape[2])] + [(0, 0)] * (p.ndim - 3), constant_values=fill) for p in parts]
         out[name] = np.concatenate(parts)
+    return out
+
+
+def _host(obs: dict) -> dict:
+    """A chunk's records on the host; empty neighbour slots (index N) become -1."""
+    out = jax.tree.map(np.asarray, obs)
     if "contact_index" in out:
-        out["contact_index"] = np.where(out["contact_index"] >= out["contact_index"].shape[1], -1, out["contact_index"])
+        idx = out["contact_index"]
+        out["contact_index"] = np.where(idx >= idx.shape[1], -1, idx)
     return out
 
 
@@ -339,7 +346,7 @@ def run(
     record_every: int | None = None,
     record: Sequence[str] = (),
     records_per_chunk: int | None = None,
-    callback: Callable[[Trajectory], None] | None = None,
+    callback: Callable[[Trajectory, SimState], None] | None = None,
     progress: bool = False,
 ) -> tuple[SimState, Trajectory]:
     """Run ``n_steps`` steps, recording ``record`` every ``record_every`` steps.
@@ -349,8 +356,8 @@ def run(
     the runner reallocate a larger list at the chunk's start and re-run the
     chunk, so no step is lost. Any other error raises :class:`SimulationError`
     naming the step, with the records completed so far in its ``trajectory``
-    attribute. ``callback`` receives each completed chunk's records (for writing
-    to disk as the run goes).
+    attribute. ``callback(chunk, sim)`` receives each completed chunk's records
+    and the state after it (for writing and checkpointing as the run goes).
 
     Args:
       record: names from :data:`RECORDABLE`.
@@ -376,7 +383,7 @@ def run(
     if progress:
         from tqdm.auto import tqdm
 
-        bar = tqdm(total=n_steps, unit="step", desc="jaxdem")
+        bar = tqdm(total=n_steps, unit="step", desc="jaxdem", dynamic_ncols=True)
     done, extra = 0, 0
     while done < total_records:
         n = min(per_chunk, total_records - done)
@@ -393,12 +400,13 @@ def run(
             err.trajectory = _trajectory(times, steps, chunks)
             raise err
         sim = new
-        chunk = jax.tree.map(np.asarray, obs)
+        chunk = _host(obs)
         times.append(np.asarray(t)), steps.append(np.asarray(k)), chunks.append(chunk)
         if callback is not None:
-            callback(Trajectory(np.asarray(t), np.asarray(k), chunk))
+            callback(Trajectory(np.asarray(t), np.asarray(k), chunk), sim)
         done += n
         if bar is not None:
+            bar.set_postfix_str(f"t = {float(sim.time):.4g} s", refresh=False)
             bar.update(n * every)
     if bar is not None:
         bar.close()

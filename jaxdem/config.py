@@ -1,0 +1,543 @@
+"""Scene configs: a TOML file describing a run, validated, then built with the Python API.
+
+A config is a thin layer over the Python API, not a second implementation:
+:func:`build` turns a validated :class:`RunConfig` into the same
+``Materials``, ``ContactModel``, ``State``, ``Planes``, ``System`` and
+``NeighbourSearch`` objects a script would create. Every key is documented in
+``docs/configs.md`` (generated from this schema) and by ``configs/*.toml``.
+
+Validation is strict: an unknown key, a wrong type, a missing field or an
+unphysical value raises :class:`ConfigError` naming the key path
+(``materials.poisson``) and what is allowed. TOML is data: nothing in a config
+is evaluated as code or unpickled.
+
+The defaults are the settle benchmark of ``shared/BENCHMARKS.md`` (Hertz +
+Mindlin, E = 5 MPa, nu = 0.3, rho = 2500 kg/m^3, mu = 0.5, e = 0.5, g = 9.81 m/s^2
+along -z, dt = 1e-5 s), so the built-in default scene is an empty config.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import tomllib
+import typing
+from pathlib import Path
+from typing import Annotated, Any, Literal, Union
+
+import numpy as np
+from pydantic import BaseModel, ConfigDict, Field, ValidationError, model_validator
+
+
+class ConfigError(ValueError):
+    """A config that cannot be run; the message names the key path and what is allowed."""
+
+
+class _Section(BaseModel):
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+
+
+Positive = Annotated[float, Field(gt=0)]
+Vector = list[float]
+
+
+# ----------------------------------------------------------------------------
+# particles: one of several sources
+
+
+class SettleLattice(_Section):
+    """The settle benchmark's lattice: a x a x 2a spheres of R = 1 mm at spacing 2.2 R
+    with random velocities (bit-identical to the peers' ``gen_init.py``); its
+    default walls are the benchmark's open box."""
+
+    kind: Literal["settle"]
+    size: Annotated[int, Field(ge=1, le=200)] = 5
+
+
+class Lattice(_Section):
+    """A regular (simple cubic / square) lattice of ``shape`` sites, with optional jitter
+    of the positions and random initial velocities (uniform in +-velocity_spread)."""
+
+    kind: Literal["lattice"]
+    shape: Annotated[list[Annotated[int, Field(ge=1)]], Field(min_length=2, max_length=3)]
+    radius: Positive
+    spacing: Positive
+    origin: Vector | None = None
+    jitter: Annotated[float, Field(ge=0, lt=0.5)] = 0.0  # fraction of the spacing
+    velocity_spread: Annotated[float, Field(ge=0)] = 0.0  # m/s
+    seed: int = 0
+    disks: Annotated[float, Field(gt=0)] | None = None  # 2D: disk thickness [m] (default: spheres in a plane)
+
+    @model_validator(mode="after")
+    def _fits(self):
+        if self.origin is not None and len(self.origin) != len(self.shape):
+            raise ValueError(f"origin: must have {len(self.shape)} components, like shape")
+        if self.jitter > 0 and self.spacing * (1 - 2 * self.jitter) < 2 * self.radius:
+            raise ValueError("jitter: too large for this spacing (neighbours could overlap); need spacing (1 - 2 jitter) >= 2 radius")
+        return self
+
+
+class Explicit(_Section):
+    """Particles listed in the file (small scenes, impacts)."""
+
+    kind: Literal["explicit"]
+    position: Annotated[list[Vector], Field(min_length=1)]
+    radius: Positive | list[Positive]
+    velocity: list[Vector] | None = None
+    angular_velocity: list[Vector] | None = None
+    material: int | list[int] = 0
+    disks: Annotated[float, Field(gt=0)] | None = None
+
+
+class FromFile(_Section):
+    """Particles from a jaxdem results file (positions, velocities, spins, radii, materials of one frame)."""
+
+    kind: Literal["file"]
+    path: str
+    frame: int = -1
+
+
+Particles = Annotated[Union[SettleLattice, Lattice, Explicit, FromFile], Field(discriminator="kind")]
+
+
+# ----------------------------------------------------------------------------
+# everything else
+
+
+Table = Union[float, list[float], list[list[float]]]
+
+#: allowed range of each material entry: (test, description)
+_MATERIAL_RANGES = {
+    "young": (lambda v: v > 0, "> 0 Pa (inf: rigid)"),
+    "poisson": (lambda v: -1 < v < 0.5, "in (-1, 0.5)"),
+    "density": (lambda v: 0 < v < np.inf, "finite and > 0 kg/m^3"),
+    "friction": (lambda v: 0 <= v < np.inf, "finite and >= 0"),
+    "restitution": (lambda v: 0 < v <= 1, "in (0, 1]"),
+}
+
+
+class MaterialsConfig(_Section):
+    """Material table. Scalars: one material. Lists: one entry per material; friction and
+    restitution may also be (M, M) tables for unlike pairs (default: arithmetic mean)."""
+
+    young: float | list[float] = 5.0e6  # Pa
+    poisson: float | list[float] = 0.3
+    density: float | list[float] = 2500.0  # kg/m^3
+    friction: Table = 0.5
+    restitution: Table = 0.5
+
+    @model_validator(mode="after")
+    def _ranges(self):
+        for name, (ok, allowed) in _MATERIAL_RANGES.items():
+            value = getattr(self, name)
+            if not all(ok(v) for v in np.ravel(np.asarray(value, float))):
+                raise ValueError(f"{name}: must be {allowed} (every entry); got {value!r}")
+        return self
+
+
+class ContactConfig(_Section):
+    """Contact model: ``normal`` x ``tangential`` (see jaxdem.contact)."""
+
+    normal: Literal["hertz", "linear"] = "hertz"
+    tangential: Literal["mindlin", "linear", "none"] = "mindlin"
+    stiffness: Positive | None = None  # N/m, linear normal spring (required with normal = "linear")
+    stiffness_ratio: Positive = 2.0 / 7.0  # k_t / k_n for the linear tangential spring
+    clip_tensile: bool = True  # Hertz: clip the total normal force at zero (end-of-contact rule)
+    tangential_damping: bool = True
+
+    @model_validator(mode="after")
+    def _linear_needs_stiffness(self):
+        if self.normal == "linear" and self.stiffness is None:
+            raise ValueError("stiffness: required with normal = 'linear' (the spring stiffness, N/m)")
+        return self
+
+
+class Plane(_Section):
+    point: Vector
+    normal: Vector
+    velocity: Vector | None = None
+    material: Annotated[int, Field(ge=0)] = 0
+
+
+class WallsConfig(_Section):
+    """Rigid walls: an axis-aligned box (``lower``/``upper``, normals inwards) and/or planes."""
+
+    lower: Vector | None = None
+    upper: Vector | None = None
+    open_top: bool = False
+    material: Annotated[int, Field(ge=0)] = 0
+    planes: list[Plane] = []
+
+    @model_validator(mode="after")
+    def _box(self):
+        if (self.lower is None) != (self.upper is None):
+            raise ValueError("upper: a box needs both 'lower' and 'upper'")
+        if self.lower is not None and (len(self.lower) != len(self.upper) or not all(u > lo for lo, u in zip(self.lower, self.upper))):
+            raise ValueError("upper: must exceed 'lower' in every component (and have as many)")
+        return self
+
+
+class TimeConfig(_Section):
+    """Time step (absolute ``dt`` or ``dt_fraction`` of the stable step) and duration (``steps`` or ``duration``)."""
+
+    dt: Positive | None = None  # s
+    dt_fraction: Annotated[float, Field(gt=0, lt=1)] | None = None  # of jaxdem.timestep.stable_step
+    steps: Annotated[int, Field(ge=1)] | None = None
+    duration: Positive | None = None  # s
+
+    @model_validator(mode="after")
+    def _one_each(self):
+        if self.dt is not None and self.dt_fraction is not None:
+            raise ValueError("dt_fraction: give 'dt' or 'dt_fraction', not both")
+        if self.steps is not None and self.duration is not None:
+            raise ValueError("duration: give 'steps' or 'duration', not both")
+        return self
+
+
+RecordField = Literal["position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts"]
+
+
+class RecordConfig(_Section):
+    """What to record and how often (``every`` steps, or ``count`` records over the run)."""
+
+    fields: list[RecordField] = ["position", "velocity", "angular_velocity", "energy"]
+    every: Annotated[int, Field(ge=1)] | None = None
+    count: Annotated[int, Field(ge=1)] | None = None  # about this many records (default 20); stages round up to whole intervals
+    chunk: Annotated[int, Field(ge=1)] | None = None  # records per compiled chunk = per write and checkpoint
+
+    @model_validator(mode="after")
+    def _one(self):
+        if self.every is not None and self.count is not None:
+            raise ValueError("count: give 'every' or 'count', not both")
+        return self
+
+
+class NeighboursConfig(_Section):
+    skin: Positive | None = None  # m (default 0.2 R_max)
+    capacity_multiplier: Annotated[float, Field(ge=1)] = 1.25
+
+
+class OutputConfig(_Section):
+    dir: str = "jaxdem-output"
+    name: str | None = None  # results file OUT/NAME.h5, picture OUT/NAME.png (default: the title); log OUT/jaxdem.log
+    picture: bool = True
+
+
+class WallMotion(_Section):
+    index: Annotated[int, Field(ge=0)]
+    velocity: Vector
+
+
+class Stage(_Section):
+    """One loading stage: a duration and the wall velocities during it."""
+
+    name: str
+    steps: Annotated[int, Field(ge=1)] | None = None
+    duration: Positive | None = None
+    walls: list[WallMotion] = []
+
+    @model_validator(mode="after")
+    def _length(self):
+        if (self.steps is None) == (self.duration is None):
+            raise ValueError("steps: a stage needs exactly one of 'steps' and 'duration'")
+        return self
+
+
+class RunConfig(_Section):
+    """A whole run. Every section is optional; the defaults are the settle benchmark."""
+
+    title: str = "settle"
+    precision: Literal[32, 64] = 64
+    particles: Particles = SettleLattice(kind="settle")
+    materials: MaterialsConfig = MaterialsConfig()
+    contact: ContactConfig = ContactConfig()
+    walls: WallsConfig | None = None  # default: the settle box for particles.kind = "settle", else none
+    gravity: Vector | Literal["none"] = [0.0, 0.0, -9.81]  # m/s^2; "none" compiles no gravity
+    time: TimeConfig = TimeConfig()
+    record: RecordConfig = RecordConfig()
+    neighbours: NeighboursConfig = NeighboursConfig()
+    output: OutputConfig = OutputConfig()
+    stages: list[Stage] = []
+
+    @model_validator(mode="after")
+    def _stages_or_time(self):
+        if self.stages and (self.time.steps is not None or self.time.duration is not None):
+            raise ValueError("stages: with [[stages]], give each stage's length there and leave time.steps/time.duration out")
+        return self
+
+
+# ----------------------------------------------------------------------------
+# reading
+
+
+_TAGS = ("settle", "lattice", "explicit", "file")
+
+
+def _key_path(loc: tuple) -> str:
+    """``loc`` as a key path, without pydantic's union-member and tag entries."""
+    keep = [str(p) for p in loc if isinstance(p, int) or (p.isidentifier() and p not in _TAGS and p not in ("float", "int", "str", "bool"))]
+    return ".".join(keep) or "(top level)"
+
+
+def _describe(error: dict) -> str:
+    loc, kind = _key_path(error["loc"]), error["type"]
+    if kind == "extra_forbidden":
+        return f"{loc}: unknown key"
+    if kind == "missing":
+        return f"{loc}: missing (required)"
+    if kind == "value_error":  # our validators: "key: message" or "message"
+        msg = error["msg"].removeprefix("Value error, ")
+        key, sep, rest = msg.partition(": ")
+        if sep and key.isidentifier():
+            return f"{loc}.{key}: {rest}" if loc != "(top level)" else f"{key}: {rest}"
+        return f"{loc}: {msg}"
+    got = error.get("input")
+    return f"{loc}: {error['msg']}" + ("" if isinstance(got, dict) else f"; got {got!r}")
+
+
+def _allowed(loc: tuple) -> list[str]:
+    """Keys allowed in the section that holds ``loc`` (for the unknown-key message)."""
+    model, parts, i = RunConfig, list(loc[:-1]), 0
+    while i < len(parts):
+        if isinstance(parts[i], int):
+            i += 1
+            continue
+        field = model.model_fields.get(parts[i])
+        if field is None:
+            return []
+        models = _models_in(field.annotation)
+        if len(models) > 1:  # a tagged union: the next part of loc is the tag
+            i += 1
+            tag = parts[i] if i < len(parts) else None
+            models = [m for m in models if tag in typing.get_args(m.model_fields["kind"].annotation)]
+        if not models:
+            return []
+        model, i = models[0], i + 1
+    return list(model.model_fields)
+
+
+def _models_in(annotation) -> list[type[BaseModel]]:
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    return [m for a in typing.get_args(annotation) for m in _models_in(a)]
+
+
+def validate(data: dict, source: str = "config") -> RunConfig:
+    """Validate a config dict (as read from TOML); raise :class:`ConfigError` naming every bad key."""
+    try:
+        return RunConfig.model_validate(data)
+    except ValidationError as exc:
+        lines, seen = [], set()
+        for err in exc.errors():  # a union reports once per member: keep the first message per key
+            key = _key_path(err["loc"])
+            if key in seen:
+                continue
+            seen.add(key)
+            line = _describe(err)
+            if err["type"] == "extra_forbidden":
+                allowed = _allowed(err["loc"])
+                if allowed:
+                    line += f"; allowed: {', '.join(allowed)}"
+            lines.append(line)
+        raise ConfigError(f"{source}: " + "\n  ".join(lines)) from None
+
+
+def load(path) -> RunConfig:
+    """Read and validate a TOML run config."""
+    path = Path(path)
+    try:
+        with open(path, "rb") as f:
+            data = tomllib.load(f)
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such config file") from None
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{path}: not valid TOML: {exc}") from None
+    return validate(data, str(path))
+
+
+def to_dict(cfg: RunConfig) -> dict:
+    """The config with every default filled in (what is stored in a results file)."""
+    return cfg.model_dump(mode="json")
+
+
+# ----------------------------------------------------------------------------
+# building
+
+
+@dataclasses.dataclass
+class Scene:
+    """A built run: what :func:`jaxdem.init` and :func:`jaxdem.run` need, plus the plan."""
+
+    config: RunConfig
+    system: Any
+    state: Any
+    search: Any
+    stages: list[tuple[str, int, dict[int, np.ndarray]]]  # (name, steps, wall index -> velocity)
+    record_every: int
+
+    @property
+    def n_steps(self) -> int:
+        return sum(n for _, n, _ in self.stages)
+
+
+def _particles(p, dtype) -> dict:
+    from .scenes import SETTLE_RADIUS, settle_lattice
+
+    if p.kind == "settle":
+        pos, vel, width = settle_lattice(p.size)
+        return dict(position=pos, velocity=vel, radius=np.full(len(pos), SETTLE_RADIUS),
+                    settle_box=(width, 2 * p.size * 2.2 * SETTLE_RADIUS))
+    if p.kind == "lattice":
+        dim = len(p.shape)
+        axes = np.meshgrid(*[np.arange(n) for n in p.shape], indexing="ij")
+        sites = np.stack([a.ravel() for a in axes], axis=1).astype(float)
+        origin = np.zeros(dim) if p.origin is None else np.asarray(p.origin)
+        rng = np.random.default_rng(p.seed)
+        pos = origin + (sites + 0.5) * p.spacing + p.jitter * p.spacing * rng.uniform(-1, 1, sites.shape)
+        vel = rng.uniform(-p.velocity_spread, p.velocity_spread, sites.shape) if p.velocity_spread else None
+        return dict(position=pos, velocity=vel, radius=np.full(len(pos), p.radius), thickness=p.disks)
+    if p.kind == "explicit":
+        pos = np.asarray(p.position, float)
+        if pos.ndim != 2 or pos.shape[1] not in (2, 3):
+            raise ConfigError("particles.position: rows of 2 (2D) or 3 (3D) coordinates, all the same length")
+        out = dict(position=pos, radius=np.broadcast_to(np.asarray(p.radius, float), len(pos)).copy(), material=p.material, thickness=p.disks)
+        for name in ("velocity", "angular_velocity"):
+            value = getattr(p, name)
+            if value is not None:
+                out[name] = np.asarray(value, float)
+        return out
+    from .io import open as open_results
+
+    try:
+        ds = open_results(p.path)
+    except (FileNotFoundError, OSError) as exc:
+        raise ConfigError(f"particles.path: cannot open {p.path!r} as a jaxdem results file ({exc})") from None
+    if "position" not in ds:
+        raise ConfigError(f"particles.path: {p.path!r} has no recorded positions")
+    frame = ds.isel(time=p.frame)
+    out = dict(position=frame["position"].values, radius=ds["radius"].values, material=ds["material"].values)
+    for name in ("velocity", "angular_velocity"):
+        if name in frame:
+            out[name] = frame[name].values
+    return out
+
+
+def _walls(cfg: RunConfig, settle_box):
+    from .state import Planes, box_walls
+
+    w = cfg.walls
+    if w is None:
+        if settle_box is None:
+            return None
+        width, _ = settle_box
+        return box_walls([0.0, 0.0, 0.0], [width, width, 0.0], open_top=True)
+    parts = []
+    if w.lower is not None:
+        parts.append(box_walls(w.lower, w.upper, open_top=w.open_top, material=w.material))
+    for plane in w.planes:
+        parts.append(Planes.create(np.asarray([plane.point]), np.asarray([plane.normal]),
+                                   None if plane.velocity is None else np.asarray([plane.velocity]), material=plane.material))
+    if not parts:
+        return None
+    import jax
+
+    return jax.tree.map(lambda *xs: np.concatenate([np.asarray(x) for x in xs]), *parts) if len(parts) > 1 else parts[0]
+
+
+def _model(c: ContactConfig):
+    from .contact import ContactModel, Hertz, LinearCoulomb, LinearSpringDashpot, Mindlin
+
+    normal = Hertz(clip_tensile=c.clip_tensile) if c.normal == "hertz" else LinearSpringDashpot(c.stiffness)
+    tangential = {"mindlin": lambda: Mindlin(damped=c.tangential_damping),
+                  "linear": lambda: LinearCoulomb(c.stiffness_ratio, damped=c.tangential_damping),
+                  "none": lambda: None}[c.tangential]()
+    return ContactModel(normal, tangential)
+
+
+def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
+    """Build the scene a config describes (host-side; creates the same objects a script would)."""
+    import jax
+    import jax.numpy as jnp
+
+    from .materials import Materials
+    from .neighbours import NeighbourSearch
+    from .scenes import _cast
+    from .simulate import System
+    from .state import State
+    from .timestep import stable_step
+
+    if cfg.precision == 64 and not jax.config.jax_enable_x64:
+        raise ConfigError("precision: 64 needs jax_enable_x64 (the jaxdem command sets it; in Python call "
+                          "jax.config.update('jax_enable_x64', True) before creating arrays)")
+    dtype = jnp.float64 if cfg.precision == 64 else jnp.float32
+    m = cfg.materials
+    try:
+        mats = Materials.create(m.young, m.poisson, m.density, friction=m.friction, restitution=m.restitution)
+    except ValueError as exc:
+        raise ConfigError(f"materials: {exc}") from None
+    p = _particles(cfg.particles, dtype)
+    settle_box = p.pop("settle_box", None)
+    dim = p["position"].shape[1]
+    walls = _walls(cfg, settle_box)
+    if walls is not None and walls.point.shape[1] != dim:
+        raise ConfigError(f"walls: {walls.point.shape[1]}-dimensional walls for {dim}-dimensional particles")
+    gravity = None if cfg.gravity == "none" else np.asarray(cfg.gravity, float)
+    if gravity is not None and gravity.shape != (dim,):
+        raise ConfigError(f"gravity: needs {dim} components for {dim}D particles; got {cfg.gravity}")
+    try:
+        state = State.create(p["position"], p["radius"], mats, material=p.get("material", 0), velocity=p.get("velocity"),
+                             angular_velocity=p.get("angular_velocity"), walls=walls, thickness=p.get("thickness"))
+    except ValueError as exc:
+        raise ConfigError(f"particles: {exc}") from None
+    model = _model(cfg.contact)
+    record_energy = "energy" in cfg.record.fields if track_energy is None else track_energy
+    system = System(model=model, materials=mats, dt=jnp.asarray(1.0), gravity=None if gravity is None else jnp.asarray(gravity),
+                    track_energy=record_energy)
+    t = cfg.time
+    if t.dt_fraction is not None:
+        dt = t.dt_fraction * stable_step(system, state)
+    else:
+        dt = 1.0e-5 if t.dt is None else t.dt
+    system = dataclasses.replace(system, dt=jnp.asarray(dt))
+    state, system = _cast(state, dtype), _cast(system, dtype)
+
+    def steps_of(steps, duration, where):
+        if steps is not None:
+            return steps
+        n = int(round(duration / dt))
+        if n < 1:
+            raise ConfigError(f"{where}.duration: shorter than one time step ({dt:g} s)")
+        return n
+
+    if cfg.stages:
+        stages = []
+        for k, s in enumerate(cfg.stages):
+            motion = {}
+            for w in s.walls:
+                count = 0 if walls is None else walls.count
+                if w.index >= count:
+                    raise ConfigError(f"stages.{k}.walls.index: wall {w.index} does not exist (the scene has {count} walls)")
+                if len(w.velocity) != dim:
+                    raise ConfigError(f"stages.{k}.walls.velocity: needs {dim} components; got {w.velocity}")
+                motion[w.index] = np.asarray(w.velocity, float)
+            stages.append((s.name, steps_of(s.steps, s.duration, f"stages.{k}"), motion))
+    else:
+        n = steps_of(t.steps, t.duration, "time") if (t.steps or t.duration) else 10_000
+        stages = [("run", n, {})]
+    total = sum(n for _, n, _ in stages)
+    r = cfg.record
+    if r.every is not None:
+        every = r.every
+        for k, (name, n, _) in enumerate(stages):
+            if n % every:
+                where = "time.steps" if not cfg.stages else f"stages.{k}"
+                raise ConfigError(f"{where}: {n} steps is not a multiple of record.every ({every} steps)")
+    else:  # 'count' records over the run: each stage is rounded up to whole record intervals
+        every = max(1, total // (r.count or 20))
+        stages = [(name, -(-n // every) * every, motion) for name, n, motion in stages]
+    box = None
+    if settle_box is not None:
+        width, height = settle_box
+        box = [width, width, height]
+    search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin,
+                                           capacity_multiplier=cfg.neighbours.capacity_multiplier, box=box)
+    return Scene(cfg, system, state, search, stages, every)

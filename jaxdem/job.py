@@ -1,0 +1,134 @@
+"""A run described by a config, executed stage by stage into a results file; and its resumption.
+
+This is what ``jaxdem run`` and ``jaxdem resume`` do, as Python functions:
+
+    >>> cfg = jaxdem.config.load("configs/settle.toml")
+    >>> sim, path = jaxdem.job.run(cfg)
+    >>> sim, path = jaxdem.job.resume(path, extra_steps=10_000)
+
+Each loading stage sets the wall velocities it names and runs its steps
+through :func:`jaxdem.run`; every chunk of records is appended to the results
+file and followed by a checkpoint (:class:`jaxdem.io.ResultsWriter`), so a
+run killed at any moment resumes from its last chunk. A resumed run gives
+bit-identical arrays to an uninterrupted one (tests/test_restart.py): the
+checkpoint holds the complete ``SimState`` (state, contact history,
+neighbour list, energy ledger) and the scene is rebuilt from the config
+stored in the file.
+"""
+
+from __future__ import annotations
+
+import json
+import logging
+import time
+from pathlib import Path
+
+import jax.numpy as jnp
+import numpy as np
+
+from . import config as config_mod
+from . import io
+from .simulate import SimState, init
+from .simulate import run as run_steps
+
+log = logging.getLogger("jaxdem")
+
+
+def _attrs(scene: config_mod.Scene) -> dict:
+    return {
+        "title": scene.config.title,
+        "config": json.dumps(config_mod.to_dict(scene.config)),
+        "dt": float(scene.system.dt),
+        "record_every": scene.record_every,
+        "stages": json.dumps([{"name": n, "steps": k} for n, k, _ in scene.stages]),
+        "planned_steps": scene.n_steps,
+    }
+
+
+def _set_walls(sim: SimState, motion: dict[int, np.ndarray]) -> SimState:
+    if not motion:
+        return sim
+    walls = sim.state.walls
+    velocity = walls.velocity
+    for index, v in motion.items():
+        velocity = velocity.at[index].set(jnp.asarray(v, velocity.dtype))
+    return sim.replace(state=sim.state.replace(walls=walls.replace(velocity=velocity)))
+
+
+def _execute(scene: config_mod.Scene, sim: SimState, writer: io.ResultsWriter, progress: bool) -> SimState:
+    """Run the stages from ``sim.step`` on (stages already done are skipped)."""
+    fields = tuple(scene.config.record.fields)
+    start = 0
+    for name, steps, motion in scene.stages:
+        end = start + steps
+        done = int(sim.step)
+        if done < end:
+            sim = _set_walls(sim, motion)
+            log.info("stage '%s': steps %d-%d", name, max(start, done), end)
+            sim, _ = run_steps(scene.system, sim, end - max(start, done), record_every=scene.record_every, record=fields,
+                               records_per_chunk=scene.config.record.chunk, callback=writer.append, progress=progress)
+        start = end
+    return sim
+
+
+def _log_to(folder: Path) -> None:
+    folder.mkdir(parents=True, exist_ok=True)
+    handler = logging.FileHandler(folder / "jaxdem.log")
+    handler.setFormatter(logging.Formatter("%(asctime)s %(levelname)s %(message)s"))
+    root = logging.getLogger("jaxdem")
+    root.setLevel(logging.INFO)
+    if not any(isinstance(h, logging.FileHandler) and Path(h.baseFilename) == (folder / "jaxdem.log").resolve() for h in root.handlers):
+        root.addHandler(handler)
+
+
+def run(cfg: config_mod.RunConfig, out: str | Path | None = None, progress: bool = True) -> tuple[SimState, Path]:
+    """Build the scene of ``cfg`` and run it into ``OUT/NAME.h5`` (written as it goes)."""
+    scene = config_mod.build(cfg)
+    folder = Path(out if out is not None else cfg.output.dir)
+    _log_to(folder)
+    path = folder / f"{cfg.output.name or cfg.title}.h5"
+    if path.exists():
+        path.unlink()
+    log.info("run '%s': N = %d, %d steps of dt = %g s, float%d -> %s", cfg.title, scene.state.count, scene.n_steps,
+             float(scene.system.dt), cfg.precision, path)
+    t0 = time.perf_counter()
+    sim = init(scene.system, scene.state, scene.search)
+    with io.ResultsWriter(path, scene.state, attrs=_attrs(scene)) as writer:
+        sim = _execute(scene, sim, writer, progress)
+    log.info("finished in %.1f s wall time", time.perf_counter() - t0)
+    return sim, path
+
+
+def resume(path: str | Path, extra_steps: int = 0, progress: bool = True) -> tuple[SimState, Path]:
+    """Continue the run of a results file from its last checkpoint.
+
+    Finishes the planned stages, then runs ``extra_steps`` more steps (in the
+    last stage's conditions), appending to the same file.
+    """
+    path = Path(path)
+    _log_to(path.parent)
+    if extra_steps < 0:
+        raise ValueError(f"extra_steps must be >= 0; got {extra_steps}")
+
+    def longer(attrs):
+        every = int(attrs.get("record_every", 1))
+        if extra_steps % every:
+            raise ValueError(f"extra_steps must be a multiple of the record interval ({every} steps); got {extra_steps}")
+        return {"extra_steps": int(attrs.get("extra_steps", 0)) + extra_steps,
+                "planned_steps": int(attrs.get("planned_steps", 0)) + extra_steps}
+
+    writer, arrays, static, attrs = io.ResultsWriter.resume(path, update_attrs=longer)
+    try:
+        if "config" not in attrs:
+            raise ValueError(f"{path}: not written by a config run (no 'config' attribute); resume it from Python with jaxdem.io.restore")
+        cfg = config_mod.validate(json.loads(attrs["config"]), f"{path} (stored config)")
+        scene = config_mod.build(cfg)
+        name, steps, motion = scene.stages[-1]
+        scene.stages[-1] = (name, steps + int(attrs["extra_steps"]), motion)
+        template = init(scene.system, scene.state, scene.search, check=False)
+        sim = io.restore(template, arrays, static)
+        log.info("resume %s at step %d (planned %d)", path, int(sim.step), scene.n_steps)
+        sim = _execute(scene, sim, writer, progress)
+    finally:
+        writer.close()
+    return sim, path
