@@ -141,7 +141,7 @@ class ContactConfig(_Section):
     tangential: Literal["mindlin", "linear", "none"] = "mindlin"
     stiffness: Positive | None = None  # N/m, linear normal spring (required with normal = "linear")
     stiffness_ratio: Positive = 2.0 / 7.0  # k_t / k_n for the linear tangential spring
-    clip_tensile: bool = True  # Hertz: clip the total normal force at zero (end-of-contact rule)
+    clip_tensile: bool = False  # Hertz end-of-contact rule: true clips the total normal force at zero (raises e; docs/design.md)
     tangential_damping: bool = True
 
     @model_validator(mode="after")
@@ -380,12 +380,11 @@ class Scene:
 
 
 def _particles(p, dtype) -> dict:
-    from .scenes import SETTLE_RADIUS, settle_lattice
+    from .scenes import SETTLE_RADIUS, settle_box, settle_lattice
 
     if p.kind == "settle":
-        pos, vel, width = settle_lattice(p.size)
-        return dict(position=pos, velocity=vel, radius=np.full(len(pos), SETTLE_RADIUS),
-                    settle_box=(width, 2 * p.size * 2.2 * SETTLE_RADIUS))
+        pos, vel, _ = settle_lattice(p.size)
+        return dict(position=pos, velocity=vel, radius=np.full(len(pos), SETTLE_RADIUS), settle_box=settle_box(p.size))
     if p.kind == "lattice":
         dim = len(p.shape)
         axes = np.meshgrid(*[np.arange(n) for n in p.shape], indexing="ij")
@@ -428,7 +427,7 @@ def _walls(cfg: RunConfig, settle_box):
     if w is None:
         if settle_box is None:
             return None
-        width, _ = settle_box
+        width = settle_box[0]
         return box_walls([0.0, 0.0, 0.0], [width, width, 0.0], open_top=True)
     parts = []
     if w.lower is not None:
@@ -463,7 +462,7 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     from .scenes import _cast
     from .simulate import System
     from .state import State
-    from .timestep import stable_step
+    from .timestep import check_step, stable_step
 
     if cfg.precision == 64 and not jax.config.jax_enable_x64:
         raise ConfigError("precision: 64 needs jax_enable_x64 (the jaxdem command sets it; in Python call "
@@ -498,6 +497,10 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     else:
         dt = 1.0e-5 if t.dt is None else t.dt
     system = dataclasses.replace(system, dt=jnp.asarray(dt))
+    try:
+        check_step(float(dt), system, state)
+    except ValueError as exc:
+        raise ConfigError(f"time.{'dt_fraction' if t.dt_fraction is not None else 'dt'}: {exc}") from None
     state, system = _cast(state, dtype), _cast(system, dtype)
 
     def steps_of(steps, duration, where):
@@ -534,10 +537,6 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     else:  # 'count' records over the run: each stage is rounded up to whole record intervals
         every = max(1, total // (r.count or 20))
         stages = [(name, -(-n // every) * every, motion) for name, n, motion in stages]
-    box = None
-    if settle_box is not None:
-        width, height = settle_box
-        box = [width, width, height]
     search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin,
-                                           capacity_multiplier=cfg.neighbours.capacity_multiplier, box=box)
+                                           capacity_multiplier=cfg.neighbours.capacity_multiplier, box=settle_box)
     return Scene(cfg, system, state, search, stages, every)

@@ -39,6 +39,12 @@ def settle_lattice(a: int) -> tuple[np.ndarray, np.ndarray, float]:
     return pos, vel, a * s
 
 
+def settle_box(a: int) -> list[float]:
+    """Extent of the settle scene's cell grid: the box floor W x W and the initial height 2 a s."""
+    width = a * SETTLE_SPACING
+    return [width, width, 2 * a * SETTLE_SPACING]
+
+
 def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool = False, skin: float = 2.0e-4, capacity_multiplier: float = 1.25):
     """The settle benchmark: a x a x 2a spheres falling into an open box (N = 2 a^3).
 
@@ -51,8 +57,7 @@ def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool
     state = State.create(jnp.asarray(pos, dtype), SETTLE_RADIUS, mats, velocity=jnp.asarray(vel, dtype), walls=walls)
     state = _cast(state, dtype)
     system = System(ContactModel(Hertz(), Mindlin()), _cast(mats, dtype), jnp.asarray(dt, dtype), gravity=jnp.asarray([0.0, 0.0, -9.81], dtype), track_energy=track_energy)
-    height = 2 * a * SETTLE_SPACING
-    search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=[width, width, height])
+    search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=settle_box(a))
     return system, state, search
 
 

@@ -1,0 +1,123 @@
+"""Scene configs: the default scene, the shipped configs, and an error naming the key for each bad input."""
+
+from pathlib import Path
+
+import jax
+import numpy as np
+import pytest
+
+from jaxdem import cli, config, io, job, scenes
+
+CONFIGS = Path(__file__).parents[1] / "configs"
+
+
+def test_default_config_is_the_settle_scene_and_the_shipped_file():
+    built = config.build(config.validate({}))
+    system, state, search = scenes.settle(5, track_energy=True)  # the default records energy
+    for a, b in zip(jax.tree.leaves(built.state), jax.tree.leaves(state)):
+        np.testing.assert_array_equal(a, b)
+    for a, b in zip(jax.tree.leaves(built.system), jax.tree.leaves(system)):
+        np.testing.assert_array_equal(a, b)
+    assert jax.tree.structure(built.system) == jax.tree.structure(system)  # same laws and static switches
+    assert (built.search.box, built.search.skin, built.search.cutoff) == (search.box, search.skin, search.cutoff)
+    assert built.stages == [("run", 10_000, {})] and built.record_every == 500
+    shipped = config.build(config.load(CONFIGS / "settle.toml"))  # spells out the defaults
+    assert (shipped.stages, shipped.record_every, float(shipped.system.dt)) == (built.stages, built.record_every, 1e-5)
+    for a, b in zip(jax.tree.leaves((shipped.state, shipped.system)), jax.tree.leaves((built.state, built.system))):
+        np.testing.assert_array_equal(a, b)
+
+
+@pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.toml")))
+def test_shipped_configs_build(name):
+    scene = config.build(config.load(CONFIGS / f"{name}.toml"))
+    assert scene.n_steps > 0 and scene.n_steps % scene.record_every == 0
+
+
+def test_impact_config_gives_the_requested_restitution(tmp_path):
+    """configs/impact.toml end to end: Hertz impact with e = 0.7 at dt = 0.05 of the stable step."""
+    cfg = config.load(CONFIGS / "impact.toml")
+    sim, path = job.run(cfg, out=tmp_path, progress=False)
+    ds = io.open(path)
+    v = ds["velocity"].values[:, :, 0]
+    assert np.all(v[-1, 0] < 0) and v[-1, 1] > 0, "the spheres must have separated"
+    np.testing.assert_allclose((v[-1, 1] - v[-1, 0]) / 0.2, 0.7, rtol=2e-3)
+    assert ds.attrs["title"] == "impact" and "git_revision" in ds.attrs
+
+
+def test_box_compression_stages_move_the_top_wall(tmp_path):
+    cfg = config.validate({
+        "particles": {"kind": "lattice", "shape": [3, 3], "radius": 1e-3, "spacing": 2.5e-3},
+        "walls": {"lower": [0.0, 0.0], "upper": [7.5e-3, 9e-3]},
+        "gravity": [0.0, -9.81],
+        "record": {"fields": ["position", "wall_position", "wall_force"], "every": 100},
+        "stages": [{"name": "settle", "steps": 200}, {"name": "press", "steps": 300, "walls": [{"index": 3, "velocity": [0.0, -0.002]}]}],
+    })
+    sim, path = job.run(cfg, out=tmp_path, progress=False)
+    ds = io.open(path)
+    top = ds["wall_position"].values[:, 3, 1]
+    dt = float(ds.attrs["dt"])
+    np.testing.assert_allclose(top[:2], 9e-3)  # settle: the lid stays
+    np.testing.assert_allclose(top[2:], 9e-3 - 0.002 * dt * (ds["step"].values[2:] - 200), rtol=1e-12)
+
+
+BAD = [
+    ({"materials": {"younq": 1.0}}, r"materials\.younq: unknown key; allowed: young, poisson, density, friction, restitution"),
+    ({"particles": {"kind": "lattice", "shape": [2, 2], "radius": 1e-3, "spacing": 3e-3, "seeds": 1}}, r"particles\.seeds: unknown key; allowed: kind, shape"),
+    ({"stages": [{"name": "a", "steps": 10, "walls": [{"index": 0, "velocity": [0.0, 0.0, 0.0], "speed": 1.0}]}]}, r"stages\.0\.walls\.0\.speed: unknown key; allowed: index, velocity"),
+    ({"time": {"dt": "fast"}}, r"time\.dt: Input should be a valid number; got 'fast'"),
+    ({"particles": {"kind": "settle", "size": 2.5}}, r"particles\.size: Input should be a valid integer; got 2\.5"),
+    ({"particles": {"kind": "lattice", "shape": [2, 2]}}, r"particles\.radius: missing \(required\)"),
+    ({"stages": [{"steps": 10}]}, r"stages\.0\.name: missing"),
+    ({"materials": {"poisson": 0.6}}, r"materials\.poisson: must be in \(-1, 0\.5\) \(every entry\); got 0\.6"),
+    ({"materials": {"restitution": [0.5, 0.0]}}, r"materials\.restitution: must be in \(0, 1\]"),
+    ({"materials": {"young": -1.0}}, r"materials\.young: must be > 0 Pa"),
+    ({"materials": {"friction": -0.1}}, r"materials\.friction: must be finite and >= 0"),
+    ({"particles": {"kind": "explicit", "position": [[0.0, 0.0, 0.0]], "radius": -1.0}}, r"particles\.radius: Input should be greater than 0"),
+    ({"precision": 16}, r"precision: Input should be 32 or 64; got 16"),
+    ({"contact": {"normal": "linear"}}, r"contact\.stiffness: required with normal = 'linear'"),
+    ({"contact": {"normal": "hooke"}}, r"contact\.normal: Input should be 'hertz' or 'linear'"),
+    ({"time": {"dt": 1e-5, "dt_fraction": 0.1}}, r"time\.dt_fraction: give 'dt' or 'dt_fraction', not both"),
+    ({"time": {"dt_fraction": 1.5}}, r"time\.dt_fraction: Input should be less than 1"),
+    ({"record": {"fields": ["pos"]}}, r"record\.fields\.0: Input should be 'position'"),
+    ({"particles": {"kind": "blob"}}, r"particles: .*'blob'.*expected tags: 'settle', 'lattice', 'explicit', 'file'"),
+    ({"stages": [{"name": "a", "steps": 10}], "time": {"steps": 10}}, r"stages: with \[\[stages\]\]"),
+]
+
+
+@pytest.mark.parametrize("data,message", BAD, ids=[str(i) for i in range(len(BAD))])
+def test_bad_config_is_refused_naming_the_key(data, message):
+    with pytest.raises(config.ConfigError, match=message):
+        config.validate(data)
+
+
+BAD_SCENES = [
+    ({"gravity": [0.0, -9.81]}, r"gravity: needs 3 components"),
+    ({"stages": [{"name": "a", "steps": 100, "walls": [{"index": 9, "velocity": [0.0, 0.0, 1.0]}]}]}, r"stages\.0\.walls\.index: wall 9 does not exist \(the scene has 5 walls\)"),
+    ({"time": {"steps": 1000}, "record": {"every": 300}}, r"time\.steps: 1000 steps is not a multiple of record\.every \(300 steps\)"),
+    ({"particles": {"kind": "file", "path": "/nonexistent.h5"}}, r"particles\.path: cannot open '/nonexistent\.h5'"),
+    ({"time": {"dt": 1e-3}}, r"time\.dt: dt = 0\.001 s is above the stable limit"),
+]
+
+
+@pytest.mark.parametrize("data,message", BAD_SCENES, ids=[str(i) for i in range(len(BAD_SCENES))])
+def test_unbuildable_scene_is_refused_naming_the_key(data, message, tmp_path):
+    with pytest.raises((config.ConfigError, ValueError), match=message):
+        cfg = config.validate({"particles": {"kind": "settle", "size": 2}, **data})
+        scene = config.build(cfg)
+        job.run(cfg, out=tmp_path, progress=False) if scene else None
+
+
+def test_cli_reports_bad_files(tmp_path):
+    cfg = tmp_path / "bad.toml"
+    cfg.write_text("[materials]\npoisson = 0.7\n")
+    with pytest.raises(SystemExit, match=r"bad\.toml: materials\.poisson: must be in"):
+        cli.main(["run", str(cfg)])
+    cfg.write_text("[materials\n")
+    with pytest.raises(SystemExit, match="not valid TOML"):
+        cli.main(["run", str(cfg)])
+    with pytest.raises(SystemExit, match="no such config file"):
+        cli.main(["run", str(tmp_path / "missing.toml")])
+    # TOML is data: a string that looks like code stays a string
+    cfg.write_text('title = "__import__(\'os\').system(\'touch pwned\')"\n[time]\nsteps = 1\n')
+    assert config.load(cfg).title.startswith("__import__")
+    assert not (tmp_path / "pwned").exists()
