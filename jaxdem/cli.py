@@ -116,7 +116,7 @@ def _info(args) -> int:
         print(ds)
         planned = ds.attrs.get("planned_steps")
     try:
-        ckpt = io.read_checkpoint(args.file, swmr=True)
+        ckpt = io.read_checkpoint(args.file)
         print(f"\ncheckpoint at step {ckpt['step']} of {planned if planned is not None else '?'} planned; "
               f"{ckpt['records']} records")
     except (ValueError, OSError, KeyError):

@@ -96,7 +96,7 @@ class FromFile(_Section):
     frame: int = -1
 
 
-Particles = Annotated[Union[SettleLattice, Lattice, Explicit, FromFile], Field(discriminator="kind")]
+Particles = Annotated[SettleLattice | Lattice | Explicit | FromFile, Field(discriminator="kind")]
 
 
 # ----------------------------------------------------------------------------
@@ -443,7 +443,13 @@ def _walls(cfg: RunConfig, settle_box):
 
 
 def _model(c: ContactConfig):
-    from .contact import ContactModel, Hertz, LinearCoulomb, LinearSpringDashpot, Mindlin
+    from .contact import (
+        ContactModel,
+        Hertz,
+        LinearCoulomb,
+        LinearSpringDashpot,
+        Mindlin,
+    )
 
     normal = Hertz(clip_tensile=c.clip_tensile) if c.normal == "hertz" else LinearSpringDashpot(c.stiffness)
     tangential = {"mindlin": lambda: Mindlin(damped=c.tangential_damping),

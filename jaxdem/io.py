@@ -72,8 +72,8 @@ def git_revision() -> str:
     """The git revision of the jaxdem source tree, or 'unknown' (an installed copy)."""
     here = Path(__file__).resolve().parent
     try:
-        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5)
-        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=5)
+        out = subprocess.run(["git", "-C", str(here), "rev-parse", "HEAD"], capture_output=True, text=True, timeout=5, check=False)
+        dirty = subprocess.run(["git", "-C", str(here), "status", "--porcelain", "--untracked-files=no"], capture_output=True, text=True, timeout=5, check=False)
     except (OSError, subprocess.SubprocessError):
         return "unknown"
     if out.returncode != 0:
@@ -117,7 +117,24 @@ def _was_killed(exc: OSError) -> bool:
     return "already open for write" in str(exc)
 
 
-def open(path) -> xr.Dataset:  # noqa: A001 - mirrors xarray.open_dataset
+def _h5(path, mode: str = "r") -> h5py.File:
+    """Open a results file with h5py: a killed run's file in SWMR-read mode; a clear
+    error if this process already holds it open in another mode (an open Dataset)."""
+    try:
+        try:
+            return h5py.File(path, mode, libver="latest") if mode != "r" else h5py.File(path, "r")
+        except OSError as exc:
+            if mode != "r" or not _was_killed(exc):
+                raise
+        return h5py.File(path, "r", swmr=True)
+    except OSError as exc:
+        if not _was_killed(exc) and "already open" in str(exc):
+            raise OSError(f"{path} is already open in this process (an xarray Dataset from jaxdem.open?); "
+                          "close it (ds.close()) before resuming or inspecting the run") from exc
+        raise
+
+
+def open(path) -> xr.Dataset:
     """Open a jaxdem results file as an xarray Dataset (also a file whose run was killed)."""
     path = Path(path)
     if not path.exists():
@@ -298,7 +315,7 @@ class ResultsWriter:
 
     # -- resuming -------------------------------------------------------------
     @classmethod
-    def resume(cls, path, update_attrs=None) -> tuple["ResultsWriter", dict, np.ndarray, dict]:
+    def resume(cls, path, update_attrs=None) -> tuple[ResultsWriter, dict, np.ndarray, dict]:
         """Reopen a results file to continue its run.
 
         Records written after the last valid checkpoint are dropped; a file left
@@ -316,7 +333,7 @@ class ResultsWriter:
         if not path.exists():
             raise FileNotFoundError(f"no such results file: {path}")
         try:
-            h5py.File(path, "r+", libver="latest").close()
+            _h5(path, "r+").close()
         except OSError as exc:
             if not _was_killed(exc):
                 raise
@@ -324,7 +341,7 @@ class ResultsWriter:
         ckpt = read_checkpoint(path)
         if update_attrs is not None:
             new = update_attrs(ckpt["attrs"])
-            with h5py.File(path, "r+", libver="latest") as f:
+            with _h5(path, "r+") as f:
                 f.attrs.update({k: _attr(v) for k, v in new.items()})
             ckpt["attrs"].update(new)
         writer = cls(path, particles=ckpt["particles"], attrs=None)
@@ -336,9 +353,9 @@ class ResultsWriter:
         return writer, ckpt["arrays"], ckpt["static"], ckpt["attrs"]
 
 
-def read_checkpoint(path, swmr: bool = False) -> dict:
+def read_checkpoint(path) -> dict:
     """The last valid checkpoint of a results file and what :class:`ResultsWriter` needs to continue it."""
-    with h5py.File(path, "r", swmr=swmr) as f:
+    with _h5(path) as f:
         if "checkpoint" not in f or f["checkpoint/valid"][0] < 0:
             raise ValueError(f"{path}: no checkpoint to resume from (the run wrote no complete chunk)")
         slot, step, records = (int(x) for x in f["checkpoint/valid"][()])
@@ -363,7 +380,7 @@ def _plain(value):
 
 def stored_config(path) -> dict | None:
     """The run config stored in a results file (None if it has none)."""
-    with h5py.File(path, "r", swmr=True) as f:
+    with _h5(path) as f:
         return json.loads(_plain(f.attrs["config"])) if "config" in f.attrs else None
 
 
@@ -376,13 +393,13 @@ def _rewrite_clean(path: Path) -> None:
     """Rewrite a killed run's file (open-for-write flag set) as a clean one, up to its last checkpoint."""
     from .simulate import Trajectory
 
-    ckpt = read_checkpoint(path, swmr=True)
+    ckpt = read_checkpoint(path)
     n = ckpt["records"]
-    with h5py.File(path, "r", swmr=True) as f:
+    with _h5(path) as f:
         chunk = Trajectory(f["time"][:n], f["step"][:n], {name: f[name][:n] for name in ckpt["fields"]})
     tmp = path.with_name(path.name + ".repair")
     writer = ResultsWriter(tmp, particles=ckpt["particles"])
-    writer.attrs = ckpt["attrs"]
+    writer.attrs = {k: v for k, v in ckpt["attrs"].items() if not k.startswith("_")}  # not netCDF's own (_NCProperties)
     leaves = dict(ckpt["arrays"], _static=ckpt["static"])
     writer._append(chunk, leaves, ckpt["step"])
     writer.close()

@@ -44,16 +44,22 @@ def test_readme_example_runs():
     np.testing.assert_allclose(float(env["jax"].grad(env["rebound"])(0.6)), 0.2, rtol=0.05)
 
 
-def test_config_file_and_its_errors(tmp_path):
+def test_config_file_run_info_plot_resume(tmp_path, capsys):
     cfg = tmp_path / "run.toml"
-    cfg.write_text('size = 2\nsteps = 100\nrecords = 2\n')
-    assert cli.main(["run", str(cfg), "--out", str(tmp_path / "o")]) == 0
-    assert io.open(tmp_path / "o" / "settle.h5").sizes["time"] == 2
+    cfg.write_text('title = "small"\n[particles]\nkind = "settle"\nsize = 2\n[time]\nsteps = 100\n[record]\ncount = 2\n')
+    assert cli.main(["run", str(cfg), "--out", str(tmp_path / "o"), "--quiet"]) == 0
+    path = tmp_path / "o" / "small.h5"
+    with io.open(path) as ds:
+        assert ds.sizes["time"] == 2
+    assert (tmp_path / "o" / "small.png").exists() and (tmp_path / "o" / "jaxdem.log").exists()
+    assert cli.main(["info", str(path)]) == 0
+    assert "checkpoint at step 100 of 100 planned; 2 records" in capsys.readouterr().out
+    assert cli.main(["plot", str(path), "--frame", "0", "--out", str(tmp_path / "f0.png")]) == 0
+    assert (tmp_path / "f0.png").stat().st_size > 10_000
+    assert cli.main(["resume", str(path), "--steps", "100", "--quiet"]) == 0
+    with io.open(path) as ds:
+        np.testing.assert_array_equal(ds["step"].values, [50, 100, 150, 200])
     import pytest
 
-    cfg.write_text('size = 2\nstep = 100\n')
-    with pytest.raises(SystemExit, match="unknown key 'step'"):
-        cli.main(["run", str(cfg)])
-    cfg.write_text('size = "big"\n')
-    with pytest.raises(SystemExit, match="'size' must be int"):
-        cli.main(["run", str(cfg)])
+    with pytest.raises(SystemExit, match="extra_steps must be a multiple of the record interval"):
+        cli.main(["resume", str(path), "--steps", "7"])
