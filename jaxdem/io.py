@@ -29,6 +29,7 @@ import json
 import os
 import subprocess
 from pathlib import Path
+from typing import Callable
 
 import h5py
 import numpy as np
@@ -315,7 +316,7 @@ class ResultsWriter:
 
     # -- resuming -------------------------------------------------------------
     @classmethod
-    def resume(cls, path, update_attrs=None) -> tuple[ResultsWriter, dict, np.ndarray, dict]:
+    def resume(cls, path: str | Path, update_attrs: Callable[[dict], dict] | None = None) -> tuple[ResultsWriter, dict, np.ndarray, dict]:
         """Reopen a results file to continue its run.
 
         Records written after the last valid checkpoint are dropped; a file left
@@ -323,6 +324,7 @@ class ResultsWriter:
         rewritten into a clean one.
 
         Args:
+          path: the results file.
           update_attrs: ``f(attrs) -> dict`` of global attributes to set before
             writing resumes (e.g. a longer plan).
         Returns:

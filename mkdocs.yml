@@ -1,0 +1,31 @@
+site_name: jaxdem
+site_description: Differentiable discrete element method for geomechanics, in JAX
+docs_dir: docs
+theme:
+  name: readthedocs
+strict: true
+nav:
+  - Getting started: index.md
+  - User guide:
+      - Scene configs: configs.md
+      - Running, results files and restart: running.md
+  - Physics and design:
+      - Design and modelling decisions: design.md
+      - Extending (new contact laws): extending.md
+  - Accuracy: accuracy.md
+  - Performance: performance.md
+  - API reference: api.md
+plugins:
+  - search
+  - mkdocstrings:
+      handlers:
+        python:
+          paths: [.]
+          options:
+            docstring_style: google
+            show_source: false
+            show_root_heading: true
+            members_order: source
+            filters: ["!^_"]
+not_in_nav: |
+  performance_notes.md
