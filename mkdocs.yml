@@ -9,6 +9,7 @@ nav:
   - User guide:
       - Scene configs: configs.md
       - Running, results files and restart: running.md
+      - Examples: examples.md
   - Physics and design:
       - Design and modelling decisions: design.md
       - Extending (new contact laws): extending.md

@@ -1,8 +1,8 @@
 """Results files: netCDF-4/HDF5 that ``xarray.open_dataset`` reads, written as the run goes.
 
 Layout (root group, netCDF conventions through h5netcdf): dimensions ``time``
-(unlimited), ``particle``, ``spatial``, ``rotation``, ``wall`` and ``slot``
-(neighbour slots, unlimited: the list may grow); one variable per recorded
+(unlimited), ``particle``, ``spatial``, ``rotation``, ``wall`` and ``contact``
+(the contact slots of each particle = its neighbour-list slots; unlimited: the list may grow); one variable per recorded
 field with its units as an attribute; ``radius``, ``mass``, ``material`` per
 particle; global attributes ``jaxdem_version``, ``git_revision``, ``config``
 (the full run config as JSON) and any run parameters. The group
@@ -59,7 +59,7 @@ def _dims(name: str, ndim: int) -> tuple[str, ...]:
     if name.startswith("energy_"):
         return ("time",)
     if name.startswith("contact_"):
-        return ("time", "particle", "slot") + (("spatial",) if ndim == 4 else ())
+        return ("time", "particle", "contact") + (("spatial",) if ndim == 4 else ())
     if name.startswith("wall_"):
         return ("time", "particle", "wall") + (("spatial",) if ndim == 4 else ())
     return ("time",) + tuple(f"{name}_{k}" for k in range(ndim - 1))
@@ -224,7 +224,7 @@ class ResultsWriter:
         spatial, rotation = _labels(p["dim"])
         tmp = self.path.with_name(self.path.name + ".partial")
         with h5netcdf.File(tmp, "w", libver="latest") as f:
-            f.dimensions = {"time": None, "particle": len(p["radius"]), "spatial": p["dim"], "rotation": len(rotation), "wall": p["walls"], "slot": None}
+            f.dimensions = {"time": None, "particle": len(p["radius"]), "spatial": p["dim"], "rotation": len(rotation), "wall": p["walls"], "contact": None}
             f.create_variable("time", ("time",), np.asarray(chunk.time).dtype, chunks=(1024,)).attrs["units"] = "s"
             f.create_variable("step", ("time",), np.int64, chunks=(1024,))
             f.create_variable("spatial", ("spatial",), data=np.array(spatial, dtype=object), dtype=h5py.string_dtype())
@@ -267,10 +267,10 @@ class ResultsWriter:
         if self._file is None:
             self._create(chunk, leaves)
         f = self._file
-        old, slots = f["time"].shape[0], f["slot"].shape[0]
+        old, slots = f["time"].shape[0], f["contact"].shape[0]
         grow = max([v.shape[2] for n, v in chunk.fields.items() if n.startswith("contact_")] + [slots])
         if grow > slots:  # the neighbour list was reallocated: widen every per-slot array
-            f["slot"].resize((grow,))
+            f["contact"].resize((grow,))
             for name in self._fields:
                 if name.startswith("contact_"):
                     f[name].resize(grow, axis=2)
