@@ -39,7 +39,7 @@ from . import __version__
 
 UNITS = {
     "position": "m", "velocity": "m/s", "angular_velocity": "rad/s", "force": "N", "torque": "N m",
-    "wall_force": "N", "wall_position": "m", "radius": "m", "mass": "kg", "time": "s",
+    "wall_force": "N", "wall_position": "m", "wall_point": "m", "wall_velocity": "m/s", "radius": "m", "mass": "kg", "time": "s",
     "contact_overlap": "m", "contact_normal_force": "N", "contact_force": "N", "wall_overlap": "m", "wall_contact_force": "N",
 }
 
@@ -94,6 +94,7 @@ def to_dataset(traj, state, attrs: dict | None = None) -> xr.Dataset:
         "mass": (("particle",), np.asarray(state.mass)),
         "material": (("particle",), np.asarray(state.material)),
     }
+    data.update({name: (("wall", "spatial"), value) for name, value in _wall_geometry(state).items()})
     for name, value in traj.fields.items():
         value = np.asarray(value)
         data[name] = (_dims(name, value.ndim), value)
@@ -191,10 +192,17 @@ def restore(template, arrays: dict[str, np.ndarray], static: np.ndarray):
     return jax.tree_util.tree_unflatten(treedef, leaves)
 
 
+def _wall_geometry(state) -> dict:
+    """The planes at the start (so that analysis can read wall contacts from the file)."""
+    if state.walls is None:
+        return {}
+    return {f"wall_{k}": np.asarray(getattr(state.walls, k)) for k in ("normal", "point", "velocity")}
+
+
 def _particles(state) -> dict:
-    """What the file stores about the particles themselves."""
+    """What the file stores about the particles (and walls) themselves."""
     return {"radius": np.asarray(state.radius), "mass": np.asarray(state.mass), "material": np.asarray(state.material),
-            "dim": state.dim, "walls": 0 if state.walls is None else state.walls.count}
+            "dim": state.dim, "walls": 0 if state.walls is None else state.walls.count, "wall_geometry": _wall_geometry(state)}
 
 
 class ResultsWriter:
@@ -231,6 +239,10 @@ class ResultsWriter:
             f.create_variable("rotation", ("rotation",), data=np.array(rotation, dtype=object), dtype=h5py.string_dtype())
             for name in ("radius", "mass", "material"):
                 var = f.create_variable(name, ("particle",), data=p[name])
+                if _units(name):
+                    var.attrs["units"] = _units(name)
+            for name, value in p.get("wall_geometry", {}).items():
+                var = f.create_variable(name, ("wall", "spatial"), data=value)
                 if _units(name):
                     var.attrs["units"] = _units(name)
             for name, value in chunk.fields.items():
@@ -366,7 +378,8 @@ def read_checkpoint(path) -> dict:
         attrs = {k: _plain(v) for k, v in f.attrs.items()}
         fields = [n for n in f if isinstance(f[n], h5py.Dataset) and n not in ("time", "step") and _first_dim_is_time(f, n)]
         particles = {name: f[name][()] for name in ("radius", "mass", "material")}
-        particles.update(dim=f["spatial"].shape[0], walls=f["wall"].shape[0] if "wall" in f else 0)
+        particles.update(dim=f["spatial"].shape[0], walls=f["wall"].shape[0] if "wall" in f else 0,
+                         wall_geometry={k: f[k][()] for k in ("wall_normal", "wall_point", "wall_velocity") if k in f})
     return {"arrays": arrays, "static": arrays.pop("_static"), "step": step, "records": records, "attrs": attrs,
             "fields": fields, "particles": particles}
 

@@ -1,0 +1,107 @@
+"""Size distributions (Kolmogorov–Smirnov against closed forms) and random packings without overlap."""
+
+import jax
+import numpy as np
+import pytest
+from scipy import stats
+from scipy.spatial import cKDTree
+
+from jaxdem.specimen import Grading, LogNormal, Monodisperse, Uniform
+from jaxdem.specimen import generate as gen
+
+KEY = jax.random.key(2024)
+N = 4000
+
+
+def _ks(radii, cdf):
+    return stats.kstest(radii, cdf).pvalue
+
+
+def test_uniform_by_number_and_by_mass_follow_their_closed_forms():
+    a, b = 1e-3, 3e-3
+    assert _ks(Uniform(a, b).sample(KEY, N), stats.uniform(a, b - a).cdf) > 0.01
+    # equal mass per radius interval in 3D -> number density ~ r^-3: F(r) = (a^-2 - r^-2) / (a^-2 - b^-2)
+    r = Uniform(a, b, by="mass").sample(KEY, N)
+    assert _ks(r, lambda x: (a**-2 - np.clip(x, a, b) ** -2) / (a**-2 - b**-2)) > 0.01
+    # 2D disks: number density ~ r^-2: F(r) = (1/a - 1/r) / (1/a - 1/b)
+    r2 = Uniform(a, b, by="mass", dim=2).sample(KEY, N)
+    assert _ks(r2, lambda x: (1 / a - 1 / np.clip(x, a, b)) / (1 / a - 1 / b)) > 0.01
+    # and the wrong law is rejected: the test has power
+    assert _ks(r, stats.uniform(a, b - a).cdf) < 1e-6
+
+
+def test_lognormal_by_number_and_by_mass():
+    median, sigma = 1e-3, 0.25
+    assert _ks(LogNormal(median, sigma).sample(KEY, N), stats.lognorm(s=sigma, scale=median).cdf) > 0.01
+    # Hatch–Choate: a lognormal by mass (volume, r^3) has the number median median e^{-3 sigma^2}
+    r = LogNormal(median, sigma, by="mass").sample(KEY, N)
+    assert _ks(r, stats.lognorm(s=sigma, scale=median * np.exp(-3 * sigma**2)).cdf) > 0.01
+
+
+def test_grading_curve_is_reproduced():
+    curve = Grading(sizes=(0.3e-3, 0.6e-3, 1.18e-3, 2.36e-3, 4.75e-3), percent_passing=(0, 12, 45, 85, 100))
+    r = curve.sample(KEY, 400_000)  # by mass the few coarse grains dominate: many samples for a sharp check
+    np.testing.assert_allclose(curve.passing(r), curve.percent_passing, atol=0.5)  # percent points, by mass
+    assert _ks(r[:N], curve.cdf) > 0.01
+    assert 2 * r.min() >= 0.3e-3 and 2 * r.max() <= 4.75e-3
+
+
+def test_sampling_is_reproducible_from_the_key():
+    d = LogNormal(1e-3, 0.3)
+    np.testing.assert_array_equal(d.sample(KEY, 100), d.sample(KEY, 100))
+    assert not np.array_equal(d.sample(KEY, 100), d.sample(jax.random.key(1), 100))
+    np.testing.assert_array_equal(Monodisperse(2e-3).sample(KEY, 5), 2e-3)
+
+
+@pytest.mark.parametrize("bad,message", [
+    (lambda: Uniform(2e-3, 1e-3), "need 0 < r_min < r_max"),
+    (lambda: Uniform(1e-3, 2e-3, by="volume"), "by must be 'number' or 'mass'"),
+    (lambda: LogNormal(1e-3, -0.1), "sigma must be finite and > 0"),
+    (lambda: Monodisperse(0.0), "radius must be finite and > 0 m"),
+    (lambda: Grading((1e-3, 2e-3), (0, 90)), "percent_passing must rise from 0 to 100"),
+    (lambda: Grading((2e-3, 1e-3), (0, 100)), "sizes must be > 0 and strictly increasing"),
+    (lambda: Uniform(1e-3, 2e-3).sample(KEY, 0), "n must be >= 1"),
+])
+def test_bad_distributions_are_refused(bad, message):
+    with pytest.raises(ValueError, match=message):
+        bad()
+
+
+def _min_gap(pos, radii, box=None):
+    tree = cKDTree(pos, boxsize=box)
+    pairs = tree.query_pairs(2 * radii.max(), output_type="ndarray")
+    d = pos[pairs[:, 0]] - pos[pairs[:, 1]]
+    if box is not None:
+        d -= box * np.round(d / box)
+    return (np.linalg.norm(d, axis=1) - radii[pairs].sum(1)).min()
+
+
+def test_random_packing_in_a_periodic_box_has_no_overlap():
+    radii = Uniform(0.8e-3, 1.2e-3).sample(KEY, 2000)
+    region = gen.Box((0.0, 0.0, 0.0), (0.035, 0.035, 0.035), periodic=True)
+    pos = gen.random_packing(KEY, radii, region)
+    assert gen.solid_fraction(radii, region) > 0.2
+    assert np.all((pos >= 0) & (pos < 0.035))
+    assert _min_gap(pos, radii, 0.035) >= 0.0  # across the faces too
+    np.testing.assert_array_equal(pos, gen.random_packing(KEY, radii, region))  # reproducible
+
+
+def test_random_packing_in_a_box_and_a_cylinder_stays_inside():
+    radii = Uniform(0.5e-3, 2.5e-3).sample(KEY, 400)  # size ratio 5
+    box = gen.Box((0.0, 0.0, 0.0), (0.03, 0.03, 0.05))
+    pos = gen.random_packing(KEY, radii, box)
+    assert np.all(pos - radii[:, None] >= 0) and np.all(pos + radii[:, None] <= np.array([0.03, 0.03, 0.05]))
+    assert _min_gap(pos, radii) >= 0.0
+    cyl = gen.Cylinder(radius=0.015, height=0.04)
+    pos = gen.random_packing(KEY, radii[:200], cyl)
+    assert np.all(np.hypot(pos[:, 0], pos[:, 1]) + radii[:200] <= 0.015 + 1e-15)
+    assert _min_gap(pos, radii[:200]) >= 0.0
+    disk_radii = Uniform(0.5e-3, 1e-3, dim=2).sample(KEY, 200)
+    disks = gen.random_packing(KEY, disk_radii, gen.Box((0.0, 0.0), (0.03, 0.03)))
+    assert disks.shape == (200, 2) and _min_gap(disks, disk_radii) >= 0.0
+
+
+def test_overfull_region_is_reported_not_looped():
+    radii = np.full(500, 1e-3)
+    with pytest.raises(gen.GenerationError, match=r"placed \d+ of 500 particles \(solid fraction 0\.\d+\)"):
+        gen.random_packing(KEY, radii, gen.Box((0.0, 0.0, 0.0), (0.01, 0.01, 0.01)), attempts=200)
