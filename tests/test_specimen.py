@@ -40,8 +40,8 @@ def test_lognormal_by_number_and_by_mass():
 
 def test_grading_curve_is_reproduced():
     curve = Grading(sizes=(0.3e-3, 0.6e-3, 1.18e-3, 2.36e-3, 4.75e-3), percent_passing=(0, 12, 45, 85, 100))
-    r = curve.sample(KEY, 400_000)  # by mass the few coarse grains dominate: many samples for a sharp check
-    np.testing.assert_allclose(curve.passing(r), curve.percent_passing, atol=0.5)  # percent points, by mass
+    r = curve.sample(KEY, 2_000_000)  # by mass the few coarse grains dominate: many samples for a sharp check
+    np.testing.assert_allclose(curve.passing(r), curve.percent_passing, atol=0.3)  # percent points, by mass
     assert _ks(r[:N], curve.cdf) > 0.01
     assert 2 * r.min() >= 0.3e-3 and 2 * r.max() <= 4.75e-3
 
