@@ -105,3 +105,60 @@ def test_overfull_region_is_reported_not_looped():
     radii = np.full(500, 1e-3)
     with pytest.raises(gen.GenerationError, match=r"placed \d+ of 500 particles \(solid fraction 0\.\d+\)"):
         gen.random_packing(KEY, radii, gen.Box((0.0, 0.0, 0.0), (0.01, 0.01, 0.01)), attempts=200)
+
+
+# --- compaction and deposition (small assemblies; the 10k-sphere benchmark lives in experiments/) ---
+
+import jax.numpy as jnp  # noqa: E402
+
+import jaxdem as jd  # noqa: E402
+from jaxdem.specimen import compact  # noqa: E402
+
+L = 0.012
+
+
+def _loose(n, friction, seed=3):
+    key = jax.random.key(seed)
+    radii = Uniform(0.8e-3, 1.2e-3).sample(key, n)
+    pos = gen.random_packing(key, radii, gen.Box((0.0, 0.0, 0.0), (L, L, L)))
+    mats = jd.Materials.create(1e7, 0.3, 2500.0, friction=friction, restitution=0.3)
+    state = jd.State.create(pos, radii, mats, walls=jd.box_walls([0.0, 0.0, 0.0], [L, L, L]))
+    return jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(1e-5)), state
+
+
+def test_radius_expansion_reaches_the_target_porosity_in_equilibrium():
+    system, state = _loose(100, 0.3)
+    rep = compact.expand_radii(system, state, [0.0, 0.0, 0.0], [L, L, L], porosity=0.45, stages=6, relax_steps=300)
+    assert abs(rep.porosity - 0.45) < 0.005
+    # worst contact at ~30 kPa on E = 10 MPa spheres (mean delta/R ~ 0.08): no runaway overlap
+    assert rep.unbalanced_force_ratio < 1e-2 and rep.max_overlap_ratio < 0.3 and rep.wall_stress > 0
+    with pytest.raises(ValueError, match=r"porosity must be in \(0, 0\.\d+\)"):
+        compact.expand_radii(system, state, [0.0, 0.0, 0.0], [L, L, L], porosity=0.9)
+
+
+def test_friction_during_expansion_gives_dense_and_loose_specimens_at_the_same_stress():
+    porosity = {}
+    for mu in (0.0, 0.5):
+        system, state = _loose(100, mu)
+        rep = compact.expand_to_stress(system, state, [0.0, 0.0, 0.0], [L, L, L], stress=1e4, growth=0.02, relax_steps=300)
+        assert abs(rep.wall_stress - 1e4) <= 0.02 * 1e4
+        porosity[mu] = rep.porosity
+    assert porosity[0.0] < porosity[0.5] - 0.03, porosity  # frictionless compaction packs denser
+
+
+def test_deposition_settles_every_particle_into_the_container():
+    key = jax.random.key(5)
+    radii = Uniform(0.8e-3, 1.2e-3).sample(key, 80)
+    pos = gen.random_packing(key, radii, gen.Box((0.0, 0.0, 0.0), (0.008, 0.008, 0.03)))
+    mats = jd.Materials.create(1e7, 0.3, 2500.0, friction=0.5, restitution=0.3)
+    state = jd.State.create(pos, radii, mats, walls=jd.box_walls([0.0, 0.0, 0.0], [0.008, 0.008, 0.0], open_top=True))
+    system = jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(1e-5),
+                       gravity=jnp.asarray([0.0, 0.0, -9.81]))
+    search = jd.NeighbourSearch.for_particles(pos, radii, box=[0.008, 0.008, 0.03])
+    sim = compact.deposit(system, state, layers=3, interval_steps=1500, settle_steps=20000, search=search)
+    x = np.asarray(sim.state.position)
+    assert not np.any(np.asarray(sim.state.driven)), "every layer released"
+    assert np.all(x - radii[:, None] > -0.05 * radii[:, None]) and np.all(x[:, :2] + radii[:, None] < 0.008 * 1.0 + 0.05e-3)
+    ke = 0.5 * float(jnp.sum(sim.state.mass[:, None] * sim.state.velocity**2))
+    assert ke < 1e-6 * float(jnp.sum(sim.state.mass)) * 9.81 * 2e-3
+    assert x[:, 2].max() < 0.6 * pos[:, 2].max()  # the cloud has collapsed into a packing

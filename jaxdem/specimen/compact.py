@@ -1,0 +1,265 @@
+"""Densifying a loose specimen (O'Sullivan sections 7.2.1, 7.2.2, 7.5): radius expansion
+to a target porosity or to a target stress in a rigid box, and gravitational deposition.
+
+**Radius expansion.** All radii are multiplied by the same factor s in ``stages``
+geometric steps from the random (RSA) state to the factor that gives the target
+porosity exactly, n = 1 - s^d V_s / V (the box is rigid, so porosity is set by the
+radii alone); after each step the assembly relaxes for ``relax_steps`` steps with
+kinetic damping (all velocities are zeroed every ``freeze_every`` steps, a
+dynamic-relaxation device that removes the energy each growth step injects).
+The inter-particle friction during expansion is the control the book
+describes for dense (mu -> 0) or loose (mu large) specimens; restore the
+physical friction afterwards. With a target *stress*, the factor is found by
+bisection on the mean normal wall stress of the relaxed assembly.
+
+**Equilibrium** is judged by the unbalanced-force ratio (PFC's criterion,
+book 2.7): mean |net force| / mean |contact force| over the particles.
+
+**Deposition (pluviation).** Particles placed at random (RSA) in a tall region
+above a container are held (driven, at rest) and released in ``layers``
+batches from the bottom up, at intervals, under gravity, and the assembly is
+run until its kinetic energy is small. N is fixed throughout, so one compiled
+step serves the whole deposition.
+
+Host-side drivers around :func:`jaxdem.run`; everything inside a run is jit-compiled.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+
+from ..forces import interactions
+from ..neighbours import NeighbourSearch
+from ..simulate import SimState, init, run
+
+
+@dataclasses.dataclass
+class Compaction:
+    """Outcome of :func:`expand_radii` / :func:`expand_to_stress`."""
+
+    sim: SimState
+    porosity: float
+    unbalanced_force_ratio: float
+    wall_stress: float  # mean normal stress on the walls [Pa] (compression positive)
+    max_overlap_ratio: float  # largest delta / R_min of the pair
+    factor: float  # radius multiplier applied to the input state
+
+    @property
+    def void_ratio(self) -> float:
+        return self.porosity / (1.0 - self.porosity)
+
+
+def _size_exponent(state) -> int:
+    """3 for spheres (mass ~ r^3, also spheres in a 2D plane), 2 for disks of given thickness."""
+    r = np.asarray(state.radius, float)
+    disks = np.allclose(np.asarray(state.inertia), 0.5 * np.asarray(state.mass) * r**2, rtol=1e-6, atol=0.0)
+    return 2 if disks else 3
+
+
+def solid_volume(state) -> float:
+    """Volume (spheres, also in a 2D plane) or area (2D disks) of the particles."""
+    r = np.asarray(state.radius, float)
+    return float(np.sum(np.pi * r**2) if _size_exponent(state) == 2 else np.sum(4.0 / 3.0 * np.pi * r**3))
+
+
+def _scaled(state, factor: float):
+    """Radii times ``factor`` at constant density: mass ~ r^3 (spheres) or r^2 (disks), I ~ m r^2."""
+    k = _size_exponent(state)
+    return state.replace(radius=state.radius * factor, mass=state.mass * factor**k, inertia=state.inertia * factor ** (k + 2))
+
+
+@jax.jit
+def _measures(system, sim: SimState):
+    state = sim.state
+    inter = interactions(system, state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    pc = inter.particle
+    contact = jnp.linalg.norm(pc.force, axis=-1)
+    in_contact = pc.overlap > 0
+    n_contacts = jnp.sum(in_contact)
+    mean_contact = jnp.sum(jnp.where(in_contact, contact, 0.0)) / jnp.maximum(n_contacts, 1)
+    free = ~state.driven
+    mean_net = jnp.sum(jnp.where(free, jnp.linalg.norm(state.force, axis=-1), 0.0)) / jnp.maximum(jnp.sum(free), 1)
+    ratio = jnp.where(n_contacts > 0, mean_net / jnp.maximum(mean_contact, 1e-300), jnp.inf)
+    j = jnp.where(sim.neighbours.idx < state.count, sim.neighbours.idx, 0)
+    r_pair = jnp.minimum(state.radius[:, None], state.radius[j])
+    worst = jnp.max(jnp.where(in_contact, pc.overlap / r_pair, 0.0), initial=0.0)
+    if inter.wall is not None:
+        worst = jnp.maximum(worst, jnp.max(jnp.where(inter.wall.overlap > 0, inter.wall.overlap / state.radius[:, None], 0.0), initial=0.0))
+    return ratio, worst, inter.wall_force
+
+
+def _wall_stress(walls, wall_force, lower, upper) -> float:
+    """Mean normal stress on the faces of an axis-aligned box [Pa], compression positive."""
+    if walls is None or wall_force is None:
+        return 0.0
+    extent = np.asarray(upper, float) - np.asarray(lower, float)
+    normal = np.asarray(walls.normal)
+    force = np.asarray(wall_force)
+    stresses = []
+    for w in range(len(normal)):
+        axis = int(np.argmax(np.abs(normal[w])))
+        area = np.prod(np.delete(extent, axis))
+        stresses.append(-float(force[w] @ normal[w]) / area)  # particles push against the inward normal
+    return float(np.mean(stresses))
+
+
+def _relax(system, sim, steps: int, freeze_every: int):
+    for _ in range(max(1, steps // freeze_every)):
+        sim, _ = run(system, sim, freeze_every)
+        state = sim.state
+        sim = sim.replace(state=state.replace(velocity=jnp.zeros_like(state.velocity), angular_velocity=jnp.zeros_like(state.angular_velocity)))
+    return sim
+
+
+def _report(system, sim, volume, lower, upper, factor) -> Compaction:
+    ratio, worst, wall_force = _measures(system, sim)
+    porosity = 1.0 - solid_volume(sim.state) / volume
+    return Compaction(sim, porosity, float(ratio), _wall_stress(sim.state.walls, wall_force, lower, upper), float(worst), factor)
+
+
+def _search(state, factor_max: float, search: NeighbourSearch | None, box) -> NeighbourSearch:
+    if search is not None:
+        return search
+    return NeighbourSearch.for_particles(state.position, np.asarray(state.radius) * factor_max, box=box)
+
+
+def _check_box(lower, upper, state):
+    lower, upper = np.asarray(lower, float), np.asarray(upper, float)
+    if lower.shape != (state.dim,) or upper.shape != (state.dim,) or not np.all(upper > lower):
+        raise ValueError(f"lower/upper must be {state.dim} coordinates with upper > lower; got {lower}, {upper}")
+    if state.walls is None:
+        raise ValueError("radius expansion in a box needs the box walls on the state (jaxdem.box_walls(lower, upper))")
+    return lower, upper
+
+
+def expand_radii(system, state, lower, upper, porosity: float, stages: int = 10, relax_steps: int = 1000,
+                 freeze_every: int = 50, settle_rounds: int = 20, ratio_tolerance: float = 1e-2,
+                 search: NeighbourSearch | None = None) -> Compaction:
+    """Grow the radii of ``state`` (in the rigid box ``lower``..``upper``) to the target ``porosity``.
+
+    Args:
+      system: laws, materials (the friction here is the compaction friction), dt, gravity (usually None).
+      state: a loose state inside the box, e.g. from :func:`jaxdem.specimen.generate.random_packing`,
+        with ``walls=jaxdem.box_walls(lower, upper)``.
+      porosity: target n in (0, 1); it must be below the state's current porosity.
+      stages, relax_steps, freeze_every: growth steps, relaxation steps after each, and the kinetic-damping interval.
+      settle_rounds, ratio_tolerance: extra relaxation rounds (of ``relax_steps``) until the
+        unbalanced-force ratio is below the tolerance.
+    Returns:
+      a :class:`Compaction` with the relaxed state, porosity, unbalanced-force ratio, wall stress.
+    """
+    lower, upper = _check_box(lower, upper, state)
+    volume = float(np.prod(upper - lower))
+    current = 1.0 - solid_volume(state) / volume
+    if not 0.0 < porosity < current:
+        raise ValueError(f"porosity must be in (0, {current:.4f}) (the current porosity: expansion only densifies); got {porosity}")
+    k = _size_exponent(state)
+    final = ((1.0 - porosity) / (1.0 - current)) ** (1.0 / k)
+    sim = init(system, state, _search(state, final, search, upper - lower), check=False)
+    r0, m0, i0 = state.radius, state.mass, state.inertia
+    for stage in range(1, stages + 1):
+        s = final ** (stage / stages)
+        scaled = _scaled(state.replace(radius=r0, mass=m0, inertia=i0), s)
+        sim = sim.replace(state=sim.state.replace(radius=scaled.radius, mass=scaled.mass, inertia=scaled.inertia))
+        sim = _relax(system, sim, relax_steps, freeze_every)
+    report = _report(system, sim, volume, lower, upper, final)
+    for _ in range(settle_rounds):
+        if report.unbalanced_force_ratio < ratio_tolerance:
+            break
+        sim = _relax(system, report.sim, relax_steps, freeze_every)
+        report = _report(system, sim, volume, lower, upper, final)
+    return report
+
+
+def expand_to_stress(system, state, lower, upper, stress: float, rtol: float = 0.02, growth: float = 0.01,
+                     relax_steps: int = 1000, freeze_every: int = 50, iterations: int = 20,
+                     settle_rounds: int = 5, ratio_tolerance: float = 1e-2, search: NeighbourSearch | None = None) -> Compaction:
+    """Grow the radii until the relaxed mean wall stress is ``stress`` [Pa] within ``rtol``.
+
+    The radii grow by ``growth`` (relative) per step, each step relaxed, until the
+    relaxed wall stress first exceeds the target; the factor is then bisected
+    between the last two steps, each trial relaxed from the previous one (radii
+    change by the bisection step only), so the stress is that of an equilibrated
+    assembly.
+    """
+    lower, upper = _check_box(lower, upper, state)
+    if not stress > 0:
+        raise ValueError(f"stress must be > 0 Pa; got {stress}")
+    if not 0 < growth < 0.1:
+        raise ValueError(f"growth must be in (0, 0.1) (a relative radius increment per step); got {growth}")
+    volume = float(np.prod(upper - lower))
+    solid = solid_volume(state) / volume
+    limit = (0.95 / solid) ** (1.0 / _size_exponent(state))  # a solid fraction of 0.95: beyond any packing
+    sim = init(system, state, _search(state, limit, search, upper - lower), check=False)
+    base = state
+
+    def at(sim, factor):
+        scaled = _scaled(base, factor)
+        sim = sim.replace(state=sim.state.replace(radius=scaled.radius, mass=scaled.mass, inertia=scaled.inertia))
+        report = _report(system, _relax(system, sim, relax_steps, freeze_every), volume, lower, upper, factor)
+        for _ in range(settle_rounds):  # judge the stress of an equilibrated assembly only
+            if report.unbalanced_force_ratio < ratio_tolerance:
+                break
+            report = _report(system, _relax(system, report.sim, relax_steps, freeze_every), volume, lower, upper, factor)
+        return report
+
+    low, factor, report = 1.0, 1.0, None
+    while True:  # grow until the target is passed
+        factor = min(limit, factor * (1.0 + growth))
+        report = at(sim if report is None else report.sim, factor)
+        if report.wall_stress >= stress or factor >= limit:
+            break
+        low = factor
+    high = factor
+    for _ in range(iterations):
+        if abs(report.wall_stress - stress) <= rtol * stress and report.unbalanced_force_ratio < ratio_tolerance:
+            return report
+        if report.wall_stress < stress:
+            low = report.factor
+        else:
+            high = report.factor
+        report = at(report.sim, 0.5 * (low + high))
+    if abs(report.wall_stress - stress) <= rtol * stress and report.unbalanced_force_ratio < ratio_tolerance:
+        return report
+    raise RuntimeError(f"expand_to_stress did not reach {stress:g} Pa within {rtol:.0%} in {iterations} bisection steps "
+                       f"(last: {report.wall_stress:g} Pa at factor {report.factor:.6f}, unbalanced-force ratio "
+                       f"{report.unbalanced_force_ratio:.3g}); increase relax_steps or iterations")
+
+
+def deposit(system, state, layers: int = 4, interval_steps: int = 2000, settle_steps: int = 20000,
+            search: NeighbourSearch | None = None, kinetic_tolerance: float = 1e-6, chunk_steps: int = 1000):
+    """Pluviate ``state`` (particles above a container given by ``state.walls``) under gravity.
+
+    The particles are released in ``layers`` batches from the lowest up, one every
+    ``interval_steps``; then the run continues until the kinetic energy per unit
+    weight-height (KE / (m g d_mean)) falls below ``kinetic_tolerance`` or
+    ``settle_steps`` have passed.
+
+    Returns:
+      the final :class:`~jaxdem.simulate.SimState`.
+    """
+    if system.gravity is None:
+        raise ValueError("deposition needs System.gravity")
+    if layers < 1:
+        raise ValueError(f"layers must be >= 1; got {layers}")
+    up = -np.asarray(system.gravity, float) / np.linalg.norm(np.asarray(system.gravity, float))
+    height = np.asarray(state.position) @ up
+    edges = np.quantile(height, np.linspace(0, 1, layers + 1))
+    batch = np.clip(np.searchsorted(edges, height, side="right") - 1, 0, layers - 1)
+    held = state.replace(driven=jnp.asarray(batch > 0), velocity=jnp.zeros_like(state.velocity))
+    sim = init(system, held, search, check=False)
+    for k in range(1, layers):
+        sim, _ = run(system, sim, interval_steps)
+        sim = sim.replace(state=sim.state.replace(driven=jnp.asarray(batch > k)))
+    g = float(np.linalg.norm(np.asarray(system.gravity)))
+    scale = float(np.sum(np.asarray(state.mass)) * g * 2 * np.mean(np.asarray(state.radius)))
+    for _ in range(max(1, settle_steps // chunk_steps)):
+        sim, _ = run(system, sim, chunk_steps)
+        ke = 0.5 * float(jnp.sum(sim.state.mass[:, None] * sim.state.velocity**2))
+        if ke / scale < kinetic_tolerance:
+            break
+    return sim
