@@ -24,6 +24,8 @@ plugins:
           paths: [.]
           options:
             docstring_style: google
+            docstring_options:
+              warn_missing_types: false   # types are in the signatures where they help; shapes are in the prose
             show_source: false
             show_root_heading: true
             members_order: source

@@ -34,7 +34,8 @@ import numpy as np
 
 from ..forces import interactions
 from ..neighbours import NeighbourSearch
-from ..simulate import SimState, init, run
+from ..simulate import SimState, System, init, run
+from ..state import State
 
 
 @dataclasses.dataclass
@@ -136,19 +137,24 @@ def _check_box(lower, upper, state):
     return lower, upper
 
 
-def expand_radii(system, state, lower, upper, porosity: float, stages: int = 10, relax_steps: int = 1000,
+def expand_radii(system: System, state: State, lower, upper, porosity: float, stages: int = 10, relax_steps: int = 1000,
                  freeze_every: int = 50, settle_rounds: int = 20, ratio_tolerance: float = 1e-2,
                  search: NeighbourSearch | None = None) -> Compaction:
     """Grow the radii of ``state`` (in the rigid box ``lower``..``upper``) to the target ``porosity``.
 
     Args:
       system: laws, materials (the friction here is the compaction friction), dt, gravity (usually None).
+      lower: box corner [m].
+      upper: opposite box corner [m].
       state: a loose state inside the box, e.g. from :func:`jaxdem.specimen.generate.random_packing`,
         with ``walls=jaxdem.box_walls(lower, upper)``.
       porosity: target n in (0, 1); it must be below the state's current porosity.
-      stages, relax_steps, freeze_every: growth steps, relaxation steps after each, and the kinetic-damping interval.
-      settle_rounds, ratio_tolerance: extra relaxation rounds (of ``relax_steps``) until the
-        unbalanced-force ratio is below the tolerance.
+      stages: growth steps (geometric in the radius factor).
+      relax_steps: relaxation steps after each growth step.
+      freeze_every: the kinetic-damping interval (velocities zeroed).
+      settle_rounds: extra relaxation rounds (of ``relax_steps``) at the end ...
+      ratio_tolerance: ... until the unbalanced-force ratio is below this.
+      search: neighbour search (default: one sized for the final radii).
     Returns:
       a :class:`Compaction` with the relaxed state, porosity, unbalanced-force ratio, wall stress.
     """
@@ -175,7 +181,7 @@ def expand_radii(system, state, lower, upper, porosity: float, stages: int = 10,
     return report
 
 
-def expand_to_stress(system, state, lower, upper, stress: float, rtol: float = 0.02, growth: float = 0.01,
+def expand_to_stress(system: System, state: State, lower, upper, stress: float, rtol: float = 0.02, growth: float = 0.01,
                      relax_steps: int = 1000, freeze_every: int = 50, iterations: int = 20,
                      settle_rounds: int = 5, ratio_tolerance: float = 1e-2, search: NeighbourSearch | None = None) -> Compaction:
     """Grow the radii until the relaxed mean wall stress is ``stress`` [Pa] within ``rtol``.
@@ -230,7 +236,7 @@ def expand_to_stress(system, state, lower, upper, stress: float, rtol: float = 0
                        f"{report.unbalanced_force_ratio:.3g}); increase relax_steps or iterations")
 
 
-def deposit(system, state, layers: int = 4, interval_steps: int = 2000, settle_steps: int = 20000,
+def deposit(system: System, state: State, layers: int = 4, interval_steps: int = 2000, settle_steps: int = 20000,
             search: NeighbourSearch | None = None, kinetic_tolerance: float = 1e-6, chunk_steps: int = 1000):
     """Pluviate ``state`` (particles above a container given by ``state.walls``) under gravity.
 

@@ -140,7 +140,7 @@ class _Grid:
         return near.reshape(len(trial), -1)
 
 
-def random_packing(key, radii, region, attempts: int = 2000, tolerance: float = 0.0) -> np.ndarray:
+def random_packing(key, radii, region: Box | Cylinder, attempts: int = 2000, tolerance: float = 0.0) -> np.ndarray:
     """Centres for ``radii`` in ``region`` (:class:`Box` or :class:`Cylinder`) with no overlap.
 
     Args:
