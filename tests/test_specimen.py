@@ -162,3 +162,19 @@ def test_deposition_settles_every_particle_into_the_container():
     ke = 0.5 * float(jnp.sum(sim.state.mass[:, None] * sim.state.velocity**2))
     assert ke < 1e-6 * float(jnp.sum(sim.state.mass)) * 9.81 * 2e-3
     assert x[:, 2].max() < 0.6 * pos[:, 2].max()  # the cloud has collapsed into a packing
+
+
+def test_specimen_save_load_round_trip(tmp_path):
+    from jaxdem import specimen
+
+    system, state = _loose(30, 0.3)
+    path = specimen.save(tmp_path / "spec.h5", state, attrs={"porosity": 0.7})
+    back = specimen.load(path, system.materials)
+    for a, b in zip(jax.tree.leaves(state), jax.tree.leaves(back)):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    # and a config can start from it
+    from jaxdem import config
+
+    scene = config.build(config.validate({"particles": {"kind": "file", "path": str(path)}, "walls": {"lower": [0.0, 0.0, 0.0], "upper": [L, L, L]},
+                                          "time": {"steps": 10}, "record": {"every": 10}}))
+    np.testing.assert_array_equal(np.asarray(scene.state.position), np.asarray(state.position))
