@@ -178,3 +178,23 @@ def test_specimen_save_load_round_trip(tmp_path):
     scene = config.build(config.validate({"particles": {"kind": "file", "path": str(path)}, "walls": {"lower": [0.0, 0.0, 0.0], "upper": [L, L, L]},
                                           "time": {"steps": 10}, "record": {"every": 10}}))
     np.testing.assert_array_equal(np.asarray(scene.state.position), np.asarray(state.position))
+
+
+def test_slab_porosity_splits_each_sphere_exactly():
+    mats = jd.Materials.create(1e7, 0.3, 2500.0)
+    state = jd.State.create([[0.5, 0.5, 1.0], [0.5, 0.5, 2.5]], [0.5, 0.25], mats)
+    phi = compact.slab_porosity(state, [0.0, 1.0, 2.0, 3.0], area=1.0)
+    v1, v2 = 4 / 3 * np.pi * 0.5**3, 4 / 3 * np.pi * 0.25**3
+    np.testing.assert_allclose(1 - phi, [v1 / 2, v1 / 2, v2], rtol=1e-12)  # the first sphere is cut at its equator
+
+
+def test_layered_compaction_builds_the_layers_to_their_targets():
+    mats = jd.Materials.create(1e7, 0.3, 2500.0, friction=0.3, restitution=0.3)
+    res = compact.layered_compaction(jax.random.key(0), Uniform(0.8e-3, 1.2e-3), mats, jd.ContactModel(jd.Hertz(), jd.Mindlin()),
+                                     [0.008, 0.008], 0.008, 2, 0.42, under_compaction=0.1, relax_steps=300)
+    np.testing.assert_allclose(res.targets, [0.462, 0.42])  # n_i = n_p (1 + U (L - i) / (L - 1))
+    np.testing.assert_allclose(res.layer_tops, [0.004, 0.008])
+    x = np.asarray(res.sim.state.position)
+    assert x[:, 2].max() < 0.008 and np.all(x[:, :2] > 0) and np.all(x[:, :2] < 0.008)
+    # the specimen as a whole holds the particles of both layers at about the target porosity
+    assert abs(np.mean(res.porosity) - np.mean(res.targets)) < 0.03

@@ -269,3 +269,110 @@ def deposit(system: System, state: State, layers: int = 4, interval_steps: int =
         if ke / scale < kinetic_tolerance:
             break
     return sim
+
+
+@dataclasses.dataclass
+class Layered:
+    """Outcome of :func:`layered_compaction`: the final state and each layer's porosity."""
+
+    sim: SimState
+    layer_tops: np.ndarray  # (L,) height of each layer's top [m]
+    targets: np.ndarray  # (L,) porosity each layer was compacted to when it was placed
+    porosity: np.ndarray  # (L,) porosity of each layer at the end (particle volume in the slab / slab volume)
+
+
+def slab_porosity(state, edges, axis: int = -1, area: float = 1.0) -> np.ndarray:
+    """Porosity of the slabs between consecutive ``edges`` along ``axis``; each sphere's volume
+    is split exactly between the slabs it crosses (spherical-cap formula)."""
+    x = np.asarray(state.position)[:, axis]
+    r = np.asarray(state.radius)
+    edges = np.asarray(edges, float)
+
+    def below(h):  # volume of each sphere below the plane at height h: cap volume pi a^2 (3r - a) / 3
+        a = np.clip(h - (x - r), 0.0, 2 * r)
+        return np.pi * a**2 * (3 * r - a) / 3.0
+
+    solid = np.array([np.sum(below(hi) - below(lo)) for lo, hi in zip(edges[:-1], edges[1:])])
+    return 1.0 - solid / (area * np.diff(edges))
+
+
+def layered_compaction(key, size, materials, model, width, height: float, layers: int, porosity: float,
+                       under_compaction: float = 0.0, dt: float = 1e-5, lid_speed: float = 0.2,
+                       relax_steps: int = 1000, freeze_every: int = 50) -> Layered:
+    """Jiang et al.'s under-compaction method (book 7.2.3), layer by layer, in a rigid box.
+
+    Layer i of L (from the bottom) is generated loose (RSA) above the layers already
+    placed, then compacted by the lid, moving at ``lid_speed``, to the top of its
+    slab h_i = i H / L, with enough particles to give it the porosity
+
+        n_i = n_p (1 + U (L - i) / (L - 1)),
+
+    ``U`` the under-compaction ratio: lower layers are left looser because the
+    compaction of the layers above densifies them. ``U = 0`` is plain layer-by-layer
+    compaction to the target. No gravity (the lid does the work).
+
+    Args:
+      key: ``jax.random`` key (sizes and positions).
+      size: a size distribution from :mod:`jaxdem.specimen.psd`.
+      materials: the compaction materials; model: the contact model.
+      width: (dim - 1,) horizontal extent of the box [m] (its lower corner is the origin).
+      height: final height H [m]; layers: L; porosity: the target n_p.
+      under_compaction: U (Jiang et al. 2003 use about 0.1-0.2 in 2D).
+    References:
+      Jiang, Konrad & Leroueil (2003) Computers and Geotechnics 30:579-597.
+    """
+    from ..simulate import System
+    from ..state import State, box_walls
+    from .generate import Box, random_packing
+
+    width = np.atleast_1d(np.asarray(width, float))
+    dim = width.size + 1
+    if layers < 2:
+        raise ValueError(f"layers must be >= 2; got {layers}")
+    if not 0 < porosity < 1:
+        raise ValueError(f"porosity must be in (0, 1); got {porosity}")
+    if not 0 <= under_compaction < 1:
+        raise ValueError(f"under_compaction must be in [0, 1); got {under_compaction}")
+    area = float(np.prod(width))
+    tops = height * np.arange(1, layers + 1) / layers
+    targets = porosity * (1 + under_compaction * (layers - np.arange(1, layers + 1)) / (layers - 1))
+    pos, rad = np.zeros((0, dim)), np.zeros(0)
+    vel = np.zeros((0, dim))
+    sim = None
+    for i in range(layers):
+        key, k_size, k_pos = jax.random.split(key, 3)
+        bottom = 0.0 if i == 0 else tops[i - 1]
+        need = (1 - targets[i]) * area * (tops[i] - bottom)
+        new = np.zeros(0)
+        while _ball_volume(new, dim) < need:  # draw sizes until the layer's solid volume is reached
+            k_size, sub = jax.random.split(k_size)
+            new = np.concatenate([new, size.sample(sub, 64)])
+        new = new[: int(np.searchsorted(np.cumsum(_ball_volume(new, dim, total=False)), need)) + 1]
+        start = (pos[:, -1] + rad).max() if len(rad) else 0.0
+        loose = _ball_volume(new, dim) / (0.25 * area)  # RSA region at a solid fraction of 0.25
+        region = Box(tuple([0.0] * (dim - 1) + [start]), tuple(list(width) + [start + loose]))
+        placed = random_packing(k_pos, new, region)
+        pos, rad = np.concatenate([pos, placed]), np.concatenate([rad, new])
+        vel = np.concatenate([vel, np.zeros_like(placed)])
+        lid = start + loose
+        walls = box_walls([0.0] * dim, list(width) + [lid])
+        state = State.create(pos, rad, materials, velocity=vel, walls=walls)
+        system = System(model=model, materials=materials, dt=jnp.asarray(dt))
+        search = NeighbourSearch.for_particles(pos, rad, box=list(width) + [lid])
+        sim = init(system, state, search, check=i == 0)
+        top_wall = walls.count - 1
+        steps = int(np.ceil((lid - tops[i]) / (lid_speed * dt)))
+        w = sim.state.walls
+        sim = sim.replace(state=sim.state.replace(walls=w.replace(velocity=w.velocity.at[top_wall, -1].set(-lid_speed))))
+        sim, _ = run(system, sim, steps)
+        w = sim.state.walls  # hold the lid exactly at the slab top and relax
+        sim = sim.replace(state=sim.state.replace(walls=w.replace(velocity=jnp.zeros_like(w.velocity), point=w.point.at[top_wall, -1].set(tops[i]))))
+        sim = _relax(system, sim, relax_steps, freeze_every)
+        pos, vel = np.asarray(sim.state.position), np.zeros_like(np.asarray(sim.state.position))
+    edges = np.concatenate([[0.0], tops])
+    return Layered(sim, tops, targets, slab_porosity(sim.state, edges, area=area))
+
+
+def _ball_volume(radii, dim: int, total: bool = True):
+    v = 4.0 / 3.0 * np.pi * np.asarray(radii, float) ** 3
+    return float(v.sum()) if total else v
