@@ -10,6 +10,7 @@ nav:
       - Scene configs: configs.md
       - Running, results files and restart: running.md
       - Examples: examples.md
+      - "Specimens: measured": specimens.md
   - Physics and design:
       - Design and modelling decisions: design.md
       - Extending (new contact laws): extending.md
