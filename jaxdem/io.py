@@ -18,7 +18,7 @@ from . import __version__
 
 UNITS = {
     "position": "m", "velocity": "m/s", "angular_velocity": "rad/s", "force": "N", "torque": "N m",
-    "wall_force": "N", "wall_position": "m", "radius": "m", "mass": "kg", "time": "s",
+    "wall_force": "N", "wall_position": "m", "wall_point": "m", "wall_velocity": "m/s", "radius": "m", "mass": "kg", "time": "s",
 }
 
 
@@ -32,6 +32,8 @@ def to_dataset(traj, state, attrs: dict | None = None) -> xr.Dataset:
         "mass": (("particle",), np.asarray(state.mass)),
         "material": (("particle",), np.asarray(state.material)),
     }
+    if state.walls is not None:  # plane geometry, so that analysis can read wall contacts from the file
+        data.update({f"wall_{k}": (("wall", "spatial"), np.asarray(getattr(state.walls, k))) for k in ("normal", "point", "velocity")})
     for name, value in traj.fields.items():
         value = np.asarray(value)
         if name in ("position", "velocity", "force"):
