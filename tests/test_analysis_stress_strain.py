@@ -60,7 +60,7 @@ def test_lattice_stress_equals_closed_form(dim):
 
 def test_lattice_stress_sub_region_and_thickness():
     n, t = 4, 0.5e-3
-    system, state, l, side = compressed_lattice(2, n, thickness=t)
+    system, state, l, _ = compressed_lattice(2, n, thickness=t)
     f = da.frames(state, system=system, thickness=t)
     # a region holding the 2 x 2 inner particles: their contacts, seen from inside, carry f with arm l/2
     lo, hi = R - DELTA + 0.5 * l, R - DELTA + 2.5 * l

@@ -18,13 +18,27 @@ The array kernels (``love_weber``, ``invariants``, ``best_fit_gradient``,
 JAX arrays, also under ``jit``.
 """
 
-from .fabric import anisotropy as anisotropy, fabric as fabric, fabric_tensor as fabric_tensor
-from .fabric import fourier_2d as fourier_2d, rose as rose
-from .frames import Frames as Frames, frames as frames
-from .network import contact_graph as contact_graph, force_distribution as force_distribution, strong_weak as strong_weak
-from .packing import clipped_volume as clipped_volume, coordination as coordination, porosity as porosity
+from .fabric import anisotropy as anisotropy
+from .fabric import fabric as fabric
+from .fabric import fabric_tensor as fabric_tensor
+from .fabric import fourier_2d as fourier_2d
+from .fabric import rose as rose
+from .frames import Frames as Frames
+from .frames import frames as frames
+from .network import contact_graph as contact_graph
+from .network import force_distribution as force_distribution
+from .network import strong_weak as strong_weak
+from .packing import clipped_volume as clipped_volume
+from .packing import coordination as coordination
+from .packing import porosity as porosity
 from .packing import rattlers as rattlers
-from .strain import best_fit_gradient as best_fit_gradient, best_fit_strain as best_fit_strain
-from .strain import delaunay_strain as delaunay_strain, strain_invariants as strain_invariants, strain_of as strain_of
-from .stress import boundary_stress as boundary_stress, invariants as invariants, love_weber as love_weber
-from .stress import particle_stress as particle_stress, stress as stress
+from .strain import best_fit_gradient as best_fit_gradient
+from .strain import best_fit_strain as best_fit_strain
+from .strain import delaunay_strain as delaunay_strain
+from .strain import strain_invariants as strain_invariants
+from .strain import strain_of as strain_of
+from .stress import boundary_stress as boundary_stress
+from .stress import invariants as invariants
+from .stress import love_weber as love_weber
+from .stress import particle_stress as particle_stress
+from .stress import stress as stress

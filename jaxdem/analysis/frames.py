@@ -302,7 +302,7 @@ def frames(source, state=None, system=None, *, walls=None, thickness: float | No
     from ..simulate import SimState, Trajectory
     from ..state import State
 
-    extra = dict(thickness=thickness, period=period)
+    extra = {"thickness": thickness, "period": period}
     if isinstance(source, Frames):
         return source
     if isinstance(source, (str, Path)):
@@ -347,7 +347,7 @@ def _from_records(time, fields: dict, radius, walls, extra) -> Frames:
     wall_point = fields.get("wall_position")
     if wall_point is None and point is not None and not moving:
         wall_point = np.broadcast_to(point, (len(time),) + point.shape)
-    get = lambda name: None if fields.get(name) is None else np.asarray(fields[name])  # noqa: E731
+    get = lambda name: None if fields.get(name) is None else np.asarray(fields[name])
     return Frames(
         time, get("position"), radius, get("contact_index"), get("contact_overlap"), get("contact_force"), get("contact_normal_force"),
         get("wall_overlap"), get("wall_contact_force"), get("wall_force"), normal,

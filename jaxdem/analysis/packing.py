@@ -119,7 +119,7 @@ def disk_in_rectangle(xc, yc, r, x0, x1, y0, y1):
     return np.sum(clipped(ycc + h, 1.0) - clipped(ycc - h, -1.0), axis=-1)
 
 
-_GAUSS = np.polynomial.legendre.leggauss(8)
+_GAUSS = np.polynomial.legendre.leggauss(12)
 
 
 def sphere_in_box(c, r, lower, upper):
@@ -128,7 +128,7 @@ def sphere_in_box(c, r, lower, upper):
     Integrates the exact cross-section :func:`disk_in_rectangle` along x; the
     integrand is smooth between the x values where the cross-section radius
     equals the distance to a face edge or corner, and each piece gets an
-    8-point Gauss-Legendre rule.
+    12-point Gauss-Legendre rule in a variable that flattens both of its ends.
     """
     xc, yc, zc = c[..., 0], c[..., 1], c[..., 2]
     lo = np.maximum(lower[..., 0] - xc, -r)
@@ -142,12 +142,16 @@ def sphere_in_box(c, r, lower, upper):
         cuts += [np.clip(-s, lo, hi), np.clip(s, lo, hi)]
     u = np.sort(np.stack(np.broadcast_arrays(*cuts), axis=-1), axis=-1)
     p, q = u[..., :-1], u[..., 1:]
-    nodes, weights = _GAUSS
-    x = 0.5 * (p + q)[..., None] + 0.5 * (q - p)[..., None] * nodes  # (..., pieces, nodes)
+    # on each piece x = p + (q - p) g(s), g = 3 s^2 - 2 s^3: g' vanishes at both ends, which
+    # smooths the (x - x*)^{3/2} onset of a clipped section there
+    s, weights = _GAUSS
+    s = 0.5 * (s + 1.0)
+    x = p[..., None] + (q - p)[..., None] * (3 * s**2 - 2 * s**3)  # (..., pieces, nodes)
+    weights = 0.5 * weights * 6 * s * (1 - s)
     rho = np.sqrt(np.maximum(r[..., None, None] ** 2 - x * x, 0.0))
-    e = lambda a: a[..., None, None]  # noqa: E731
+    e = lambda a: a[..., None, None]
     area = disk_in_rectangle(e(yc), e(zc), rho, e(lower[..., 1]), e(upper[..., 1]), e(lower[..., 2]), e(upper[..., 2]))
-    return np.sum(0.5 * (q - p) * np.sum(area * weights, axis=-1), axis=-1)
+    return np.sum((q - p) * np.sum(area * weights, axis=-1), axis=-1)
 
 
 def clipped_volume(centre, radius, lower, upper) -> np.ndarray:
