@@ -282,6 +282,9 @@ class Frames:
 def frames(source, state=None, system=None, *, walls=None, thickness: float | None = None, period=None) -> Frames:
     """Frames from a state, a trajectory, a Dataset or a results file.
 
+    ``frames(traj, state)``, ``frames(sim, system)``, ``frames(state, system=system)``,
+    ``frames(ds)``, ``frames("results.h5")``.
+
     Args:
       source: one of
         * :class:`Frames` (returned as is);
@@ -299,9 +302,11 @@ def frames(source, state=None, system=None, *, walls=None, thickness: float | No
       thickness: 2D disk thickness [m]; turns 2D areas into volumes (stresses in Pa).
       period: (dim,) periodic cell lengths (0 = not periodic) for minimum-image branch vectors.
     """
-    from ..simulate import SimState, Trajectory
+    from ..simulate import SimState, System, Trajectory
     from ..state import State
 
+    if isinstance(state, System):  # frames(sim, system)
+        state, system = None, state
     extra = {"thickness": thickness, "period": period}
     if isinstance(source, Frames):
         return source
