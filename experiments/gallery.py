@@ -8,6 +8,7 @@ stress servo exists yet, so every wall moves at a prescribed velocity):
 
 1. N polydisperse disks (spheres moving in the plane, R in [0.7, 1.3] mm) are
    placed at random in a square box at area fraction 0.45, without gravity;
+   the walls are smooth (frictionless), as usual for element tests;
 2. compaction: the four walls move inwards at constant speed, in segments,
    with a low friction (mu = 0.1) for a dense packing, until the mean wall
    pressure reaches the target; then the walls stop and the packing relaxes;
@@ -70,6 +71,12 @@ def random_gas(n, fraction, seed=0):
     return x, r, side
 
 
+def materials(friction):
+    """Particles (material 0) with the given friction; smooth walls (material 1, frictionless against particles)."""
+    table = [[friction, 0.0], [0.0, 0.0]]
+    return jd.Materials.create([YOUNG, YOUNG], [POISSON, POISSON], [DENSITY, DENSITY], friction=table, restitution=0.3)
+
+
 def set_walls(sim, velocity):
     walls = sim.state.walls.replace(velocity=jnp.asarray(velocity, dtype=float))
     return sim.replace(state=sim.state.replace(walls=walls))
@@ -89,8 +96,8 @@ def box_size(sim):
 
 def simulate():
     x, r, side = random_gas(N, 0.45)
-    mats = jd.Materials.create(YOUNG, POISSON, DENSITY, friction=0.1, restitution=0.3)
-    walls = jd.box_walls([0.0, 0.0], [side, side])
+    mats = materials(0.1)
+    walls = jd.box_walls([0.0, 0.0], [side, side], material=1)
     state = jd.State.create(x, r, mats, walls=walls)
     model = jd.ContactModel(jd.Hertz(), jd.Mindlin())
     system = jd.System(model, mats, jnp.asarray(1.0))
@@ -118,7 +125,7 @@ def simulate():
     print("compacted:", json.dumps(log), flush=True)
     # 2. loading: friction 0.5; the top wall moves down at a fixed velocity, the lateral walls move
     #    out so that the area stays constant (velocities re-set every 1 % of axial strain)
-    loading = system.replace(materials=jd.Materials.create(YOUNG, POISSON, DENSITY, friction=0.5, restitution=0.3))
+    loading = system.replace(materials=materials(0.5))
     height = box_size(sim)[1]
     v = STRAIN_RATE * height
     segments = round(AXIAL_STRAIN / 0.01)
@@ -177,7 +184,7 @@ def draw():
     strong = da.fabric(f, network="strong")
     ros = da.rose(f)
     co = da.coordination(f)
-    dl = da.delaunay_strain(f, reference=ref)
+    dl = da.delaunay_strain(f, reference=ref, particles=~co.rattler.values[0])  # rattlers left out (O'Sullivan §9.5.3)
     po = da.porosity(f, bins=(6, 6))
     disp = f.position[last] - ref
     spin = f.angular_velocity[last, :, 0]
@@ -193,7 +200,8 @@ def draw():
                                            title="velocity vectors", label="|v| [mm/s]", scale_units=1e3)
     out["force_network"] = plot.force_network(f, last, path=PICTURES / "force_network.png", title="contact force network (strong: f > <f>)")
     out["rose"] = plot.rose(ros.isel(time=[0, last]), path=PICTURES / "rose.png", labels=["start of loading", "8 % axial strain"])
-    out["stress_strain"] = plot.stress_strain(axial, {"Love-Weber q/p": s.ratio, "boundary q/p": b.ratio},
+    bc = da.boundary_stress(f, at_contacts=True)
+    out["stress_strain"] = plot.stress_strain(axial, {"Love-Weber": s.ratio, "wall forces": b.ratio, "wall contacts": bc.ratio},
                                               volumetric=bf.volumetric, path=PICTURES / "stress_strain.png")
     out["stress_path"] = plot.stress_path(s.p, s.q, path=PICTURES / "stress_path.png", label="Love-Weber", extra={"boundary": (b.p, b.q)})
     out["fabric_evolution"] = plot.fabric_evolution(axial, {"a (all contacts)": fab.a, "a (strong network)": strong.a,
@@ -212,7 +220,8 @@ def draw():
         "a_contacts": float(fab.a[last]), "a_plus_an_plus_at_over_2": float((ros.a + ros.a_n + ros.a_t)[last] / 2),
         "Z": float(co.Z[last]), "Z_mechanical": float(co.Z_mechanical[last]), "rattlers": int(co.rattlers[last]),
         "porosity": float(da.porosity(f).porosity[last]), "volumetric_strain_best_fit": float(bf.volumetric[last]),
-        "volumetric_strain_walls": float(axial[last] + lateral[last]),
+        "volume_change_best_fit": float(1 - bf.jacobian[last]),
+        "area_change_walls": float(1 - (1 - axial[last]) * (1 - lateral[last])),
     }
     print(json.dumps(summary, indent=1))
     (PICTURES / "summary.json").write_text(json.dumps(summary, indent=1) + "\n")

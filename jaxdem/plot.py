@@ -233,7 +233,7 @@ def rose(rose_ds, path=None, ax=None, labels=None, title: str = "contact orienta
 def stress_strain(strain, curves: dict, volumetric=None, path=None, ax=None, xlabel: str = "axial strain [-]",
                   ylabel: str = "stress ratio q/p [-]", title: str = "stress-strain"):
     """Curves (name -> values over the frames) against ``strain``; optional volumetric strain on a second axis."""
-    fig, ax, own = _start(ax, figsize=(6.0, 4.2))
+    fig, ax, own = _start(ax, figsize=(6.0, 4.8))
     e = np.asarray(strain)
     for k, (name, values) in enumerate(curves.items()):
         ax.plot(e, np.asarray(values), label=name, color=f"C{k}")
@@ -247,7 +247,7 @@ def stress_strain(strain, curves: dict, volumetric=None, path=None, ax=None, xla
         (line,) = twin.plot(e, np.asarray(volumetric), color="k", linestyle="--", label="volumetric strain (best fit)")
         twin.set_ylabel("volumetric strain [-] (compression +)")
         handles, names = handles + [line], names + [line.get_label()]
-    ax.legend(handles, names, fontsize=8, loc="lower right")
+    _legend_below(ax, handles, names)
     return _finish(fig, ax, own, path)
 
 
@@ -269,10 +269,14 @@ def stress_path(p, q, path=None, ax=None, label: str = "", extra: dict | None = 
     return _finish(fig, ax, own, path)
 
 
+def _legend_below(ax, handles, names):
+    ax.legend(handles, names, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
+
+
 def fabric_evolution(strain, anisotropies: dict, coordination: dict | None = None, path=None, ax=None,
                      xlabel: str = "axial strain [-]", title: str = "fabric evolution"):
     """Fabric anisotropies (name -> values) against strain; coordination numbers on a second axis."""
-    fig, ax, own = _start(ax, figsize=(6.0, 4.2))
+    fig, ax, own = _start(ax, figsize=(6.0, 4.8))
     e = np.asarray(strain)
     for k, (name, values) in enumerate(anisotropies.items()):
         ax.plot(e, np.asarray(values), label=name, color=f"C{k}")
@@ -287,7 +291,7 @@ def fabric_evolution(strain, anisotropies: dict, coordination: dict | None = Non
             (line,) = twin.plot(e, np.asarray(values), color="k", linestyle=["--", ":", "-."][k % 3], label=name)
             handles, names = handles + [line], names + [name]
         twin.set_ylabel("coordination number [-]")
-    ax.legend(handles, names, fontsize=8, loc="best")
+    _legend_below(ax, handles, names)
     return _finish(fig, ax, own, path)
 
 
@@ -307,7 +311,7 @@ def strain_map(position, vertices, values, path=None, ax=None, label: str = "", 
         top = float(np.nanmax(np.abs(v))) or 1.0
         norm = Normalize(-top, top)
     else:
-        norm = Normalize(*np.nanpercentile(v, [1, 99]))
+        norm = Normalize(*np.nanpercentile(v, [2, 95]))  # a few distorted boundary triangles would set the scale
     tri = ax.tripcolor(x[:, 0], x[:, 1], np.asarray(vertices), facecolors=v, cmap=cmap, norm=norm)
     fig.colorbar(tri, ax=ax, label=label, shrink=0.8)
     _axes_labels(ax, (0, 1), title)

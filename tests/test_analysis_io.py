@@ -60,15 +60,22 @@ def test_state_trajectory_dataset_and_file_agree(run2d, tmp_path):
         assert all(np.all(np.isfinite(v.values)) for v in out.data_vars.values() if v.dtype.kind == "f"), measure.__name__
     po = da.porosity(from_file, bins=2)
     assert set(po.cell_porosity.dims) == {"time", "cell_x", "cell_y"} and 0 < float(po.porosity[-1]) < 1
-    # Love-Weber stress of the particles vs the wall forces: equal up to the inertia and gravity terms,
-    # here of the same order as the stress (the disks are still falling); the signs and magnitudes agree
-    b = da.boundary_stress(from_file)
-    assert np.all(b.p.values > 0)
-    assert float(da.stress(from_file).p[-1]) == pytest.approx(float(b.p[-1]), rel=1.0)
+    # the jammed sample pushes on its walls: compression positive in both stress measures
+    assert np.all(da.boundary_stress(from_file).p.values > 0) and np.all(reference.p.values > 0)
+    # exact balance: V sigma_LW = V sigma_boundary(contact points) + sum_p F_p (x) (x_p - c), with F_p the
+    # net contact force on p (inertia and gravity of the still-moving disks), wall friction included
+    at_contacts = da.boundary_stress(from_file, at_contacts=True)
+    lower, upper = from_file.box()
+    net = np.sum(np.where(from_file.in_contact[..., None], from_file.contact_force, 0), axis=2)
+    net = net + np.sum(np.where(from_file.wall_in_contact[..., None], from_file.wall_contact_force, 0), axis=2)
+    moment = np.einsum("tni,tnj->tij", net, from_file.position - 0.5 * (lower + upper)[:, None])
+    v = reference.volume.values[:, None, None]
+    np.testing.assert_allclose(v * reference.stress.values, v * at_contacts.stress.values + moment,
+                               atol=1e-12 * np.abs(v * reference.stress.values).max())
 
 
 def test_frames_need_what_they_measure(run2d):
-    system, sim, traj = run2d
+    _, sim, traj = run2d
     positions_only = jd.Trajectory(traj.time, traj.step, {"position": traj["position"]})
     f = da.frames(positions_only, sim.state)
     assert da.best_fit_strain(f).sizes["time"] == 3  # positions are enough for strain
@@ -81,7 +88,7 @@ def test_frames_need_what_they_measure(run2d):
 
 
 def test_vtk_round_trip(run2d, tmp_path):
-    system, sim, traj = run2d
+    _, sim, traj = run2d
     f = da.frames(traj, sim.state)
     out = vtk.write_frames(tmp_path / "vtk", f)
     import xml.etree.ElementTree as ET
@@ -103,7 +110,7 @@ def test_vtk_round_trip(run2d, tmp_path):
 
 
 def test_plots_draw_real_data(run2d, tmp_path):
-    system, sim, traj = run2d
+    _, sim, traj = run2d
     f = da.frames(traj, sim.state)
     x, r = f.position[-1], f.radius
     paths = [
@@ -135,3 +142,4 @@ def test_plots_draw_real_data(run2d, tmp_path):
     centre, radius, idx, keep = plot.section(np.array([[0, 0, 0], [0, 0.5, 0], [0, 3.0, 0]]), np.ones(3), axis=1, at=0.0)
     np.testing.assert_allclose(radius, [1.0, np.sqrt(0.75)])
     assert idx.tolist() == [0, 1] and keep == (0, 2)
+    np.testing.assert_allclose(centre, [[0, 0], [0, 0]])

@@ -43,8 +43,9 @@ def test_lattice_stress_equals_closed_form(dim):
     np.testing.assert_allclose(float(s.p), expected, rtol=1e-12)
     assert abs(float(s.q)) < 1e-9 * expected
     # boundary stress from the wall forces: the same (the mean wall pressure)
-    b = da.boundary_stress(f)
-    np.testing.assert_allclose(b.stress.values, expected * np.eye(dim), rtol=1e-12, atol=1e-9 * expected)
+    for at_contacts in (False, True):
+        b = da.boundary_stress(f, at_contacts=at_contacts)
+        np.testing.assert_allclose(b.stress.values, expected * np.eye(dim), rtol=1e-12, atol=1e-9 * expected)
     # interior contacts only: n^(d-1) rows of (n-1) contacts, each f l
     inner = da.stress(f, walls=False)
     np.testing.assert_allclose(np.diag(inner.stress.values), n ** (dim - 1) * (n - 1) * force * l / side**dim, rtol=1e-12)
@@ -122,6 +123,7 @@ def test_uniform_strain_recovered_by_best_fit_and_delaunay(dim):
     np.testing.assert_allclose(bf.gradient.values[1], 0.5 * gradient, atol=1e-13)
     np.testing.assert_allclose(bf.strain.values[2], eps, atol=1e-13)
     np.testing.assert_allclose(bf.volumetric.values[2], np.trace(eps), atol=1e-13)
+    np.testing.assert_allclose(bf.jacobian.values[2], np.linalg.det(np.eye(dim) + gradient), rtol=1e-13)
     np.testing.assert_allclose(bf.gradient.values[0], 0.0, atol=1e-14)
     dl = da.delaunay_strain(f)
     assert dl.sizes["simplex"] > f.count  # a real triangulation

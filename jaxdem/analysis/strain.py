@@ -21,7 +21,10 @@ the Green-Lagrange strain at large deformation.
   Particle values are the volume-weighted mean over the simplices that share
   the particle.
 
-Invariants: volumetric eps_v = tr eps (positive = contraction); deviatoric
+Invariants: volumetric eps_v = tr eps (positive = contraction; second-order
+accurate: at constant volume with 8 % axial strain it reads -0.6 %, so the
+exact volume ratio J = det(I + L) is returned as well, 1 - J being the finite
+volumetric strain); deviatoric
 eps_q = sqrt(2/3 e:e) in 3D (conjugate to q), eps_1 - eps_2 in 2D (the
 largest engineering shear strain, conjugate to q = (s1 - s2)/2 up to 2).
 Positions must be unwrapped (no periodic jumps) between the frames compared.
@@ -99,6 +102,7 @@ def _strain_variables(f, gradient, lead) -> dict:
         "strain": (lead + ("i", "j"), eps, "1"),
         "rotation": (lead + ("i", "j"), omega, "rad"),
         "volumetric": (lead, inv["volumetric"], "1"),
+        "jacobian": (lead, np.linalg.det(np.eye(f.dim) + gradient), "1"),
         "deviatoric": (lead, inv["deviatoric"], "1"),
         "principal": (lead + ("principal",), inv["principal"], "1"),
     }
@@ -113,7 +117,7 @@ def best_fit_strain(data, reference=0, particles=None):
       particles: indices or a boolean mask of the group (default: all).
     Returns:
       Dataset: ``gradient``, ``strain``, ``rotation`` (time, i, j), ``volumetric``,
-      ``deviatoric`` (time), ``principal`` (time, principal).
+      ``deviatoric``, ``jacobian`` J = det(I + L) (time), ``principal`` (time, principal).
     """
     f = as_frames(data)
     group = _group(f, particles)

@@ -189,13 +189,19 @@ def stress(data, region=None, volume=None, walls: bool = True):
     return ds
 
 
-def boundary_stress(data, volume=None):
-    """Stress from the forces on the walls, sigma = (1/V) sum_w F^w (x) x^w (§9.4.1).
+def boundary_stress(data, volume=None, at_contacts: bool = False):
+    """Stress from the forces on the walls, sigma = (1/V) sum F (x) x over the boundary (§9.4.1).
 
-    F^w is the force of the particles on wall w (``wall_force`` if recorded,
-    else the sum of the wall contact forces), x^w = n^w (n^w . (p^w - c)) the foot
-    of the plane seen from the box centre c. For a box this gives
-    sigma_xx = (F_left + F_right) / (2 A_x): the mean wall pressure.
+    Default (``at_contacts=False``): one term per wall, F^w the force of the
+    particles on wall w (``wall_force`` if recorded, else the sum of the wall
+    contact forces) at x^w = n^w (n^w . (p^w - c)), the foot of the plane seen
+    from the box centre c: what a laboratory measures (for a box,
+    sigma_xx = (F_left + F_right) / (2 A_x), the mean wall pressure). It leaves
+    out the moment of the wall friction forces about the box centre.
+    ``at_contacts=True`` sums every wall contact at its contact point x^c:
+    sigma = -(1/V) sum_c f^c (x) (x^c - c) with f^c the force on the particle,
+    the exact boundary integral (equal to the Love-Weber average stress in
+    static equilibrium, rough walls included).
 
     Args:
       volume: V, scalar or (T,); default the box bounded by the walls.
@@ -206,15 +212,25 @@ def boundary_stress(data, volume=None):
     lower, upper = f.box()
     centre = 0.5 * (lower + upper)
     vol = f.measure(upper - lower) if volume is None else np.broadcast_to(np.asarray(volume, dtype=float), (f.frames,))
-    if f.wall_force is not None:
-        wall_force = np.asarray(f.wall_force, dtype=float)
-    elif f.wall_contact_force is not None:
-        wall_force = -np.sum(np.where(f.wall_in_contact[..., None], f.wall_contact_force, 0.0), axis=1)
+    if at_contacts:
+        if f.wall_contact_force is None:
+            raise ValueError("at_contacts=True needs the wall contacts: record 'contacts'")
+        point = f.position[:, :, None, :] + f.wall_lever - centre[:, None, None, :]
+        t = f.frames
+        sigma = love_weber(np.asarray(f.wall_contact_force, dtype=float).reshape(t, -1, f.dim), point.reshape(t, -1, f.dim),
+                           f.wall_in_contact.reshape(t, -1), vol)
+        how = "boundary stress from wall contact forces at their contact points"
     else:
-        raise ValueError("no wall forces: record 'wall_force' or 'contacts'")
-    n = f.wall_normal[None]
-    foot = n * np.sum((f.wall_points() - centre[:, None]) * n, axis=-1, keepdims=True)
-    sigma = love_weber(-wall_force, foot, np.ones(wall_force.shape[:2], bool), vol)
-    ds = stress_dataset(f, sigma, attrs={"measure": "boundary stress from wall forces"})
+        if f.wall_force is not None:
+            wall_force = np.asarray(f.wall_force, dtype=float)
+        elif f.wall_contact_force is not None:
+            wall_force = -np.sum(np.where(f.wall_in_contact[..., None], f.wall_contact_force, 0.0), axis=1)
+        else:
+            raise ValueError("no wall forces: record 'wall_force' or 'contacts'")
+        n = f.wall_normal[None]
+        foot = n * np.sum((f.wall_points() - centre[:, None]) * n, axis=-1, keepdims=True)
+        sigma = love_weber(-wall_force, foot, np.ones(wall_force.shape[:2], bool), vol)
+        how = "boundary stress from the total wall forces"
+    ds = stress_dataset(f, sigma, attrs={"measure": how})
     ds["volume"] = f.dataset({"volume": (("time",), vol, f.volume_units)})["volume"]
     return ds
