@@ -5,7 +5,7 @@
 The trajectory is simulated first (not timed): a face-centred cubic packing of
 N = 4 x 14 x 14 x 13 = 10,192 spheres (R = 1 mm +- 1 %) in a box whose top
 wall moves down, every sphere touching its 12 neighbours (Hertz-Mindlin);
-1,000 steps recorded every 10 (positions, velocities, spins, contacts, wall
+200 steps recorded every 2 (positions, velocities, spins, contacts, wall
 forces and positions). Then each measure runs on all 100 frames, timed with
 ``time.perf_counter`` (best of ``--repeat``).
 """
@@ -37,12 +37,12 @@ def fcc_packing(cells=(14, 14, 13), seed=0):
     a = 2 * R * 0.998 * np.sqrt(2)  # nearest neighbours a / sqrt(2) apart, 0.2 % closer than touching
     basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]])
     grid = np.stack(np.meshgrid(*[np.arange(c) for c in cells], indexing="ij"), -1).reshape(-1, 1, 3)
-    x = ((grid + basis[None]).reshape(-1, 3) + 0.25) * a
+    x = (grid + basis[None]).reshape(-1, 3) * a + 0.999 * R  # walls 0.999 R from the outer centres
     r = R * (1 + 0.01 * (2 * rng.random(len(x)) - 1))
-    return x, r, np.asarray(cells) * a
+    return x, r, x.max(axis=0) + 0.999 * R
 
 
-def trajectory(frames=100, every=10):
+def trajectory(frames=100, every=2):
     x, r, box = fcc_packing()
     mats = jd.Materials.create(7e7, 0.3, 2650.0, friction=0.5, restitution=0.5)
     walls = jd.box_walls(np.zeros(3), box)
@@ -53,7 +53,7 @@ def trajectory(frames=100, every=10):
     sim = jd.init(system, state, jd.NeighbourSearch.for_particles(x, r, box=box))
     record = ("position", "velocity", "angular_velocity", "contacts", "wall_force", "wall_position")
     t0 = time.perf_counter()
-    sim, traj = jd.run(system, sim, frames * every, record_every=every, record=record)
+    sim, traj = jd.run(system, sim, frames * every, record_every=every, record=record, records_per_chunk=10, progress=True)
     return sim, traj, time.perf_counter() - t0
 
 

@@ -8,7 +8,7 @@ from helpers import random_cluster
 import jaxdem as jd
 import jaxdem.analysis as da
 from jaxdem.analysis.frames import slots
-from jaxdem.analysis.packing import disk_in_rectangle, sphere_in_box
+from jaxdem.analysis.packing import clipped_volume, disk_in_rectangle, sphere_in_box
 
 R = 1.0e-3
 MATS = jd.Materials.create(1e7, 0.3, 2500.0)
@@ -187,15 +187,25 @@ def test_clipped_areas_and_volumes_against_formulas():
     for axis in range(3):
         lower = -big.copy()
         lower[axis] = h
-        np.testing.assert_allclose(sphere_in_box(c, np.asarray(r), lower, big), cap, rtol=1e-8)
-    np.testing.assert_allclose(sphere_in_box(c, np.asarray(r), np.zeros(3), big), np.pi / 6, rtol=1e-7)
+        np.testing.assert_allclose(clipped_volume(c, r, lower, big), cap, rtol=1e-14)  # closed form
+        np.testing.assert_allclose(sphere_in_box(c[None], np.asarray([r]), lower[None], big[None]), cap, rtol=1e-7)  # quadrature
+    quarter = np.array([-5.0, 0.0, 0.0])
+    np.testing.assert_allclose(clipped_volume(c, r, quarter, big), np.pi / 3, rtol=1e-12)  # a box edge through the centre
+    np.testing.assert_allclose(clipped_volume(c, r, np.zeros(3), big), np.pi / 6, rtol=1e-7)  # a corner
+    # box edges off-centre: the segment integral against the general quadrature (independent code paths)
+    rng = np.random.default_rng(3)
+    centres = rng.uniform(-1, 1, (500, 3))
+    lo, hi = np.array([-5.0, 0.2, -0.3]), np.full(3, 5.0)
+    np.testing.assert_allclose(clipped_volume(centres, np.ones(500), lo, hi),
+                               sphere_in_box(centres, np.ones(500), np.broadcast_to(lo, (500, 3)), np.broadcast_to(hi, (500, 3))),
+                               atol=5e-7 * 4 / 3 * np.pi)
     # a sphere cut by a box edge region, against a fine Monte Carlo estimate
     rng = np.random.default_rng(0)
     pts = rng.uniform(-1, 1, size=(2_000_000, 3))
     pts = pts[np.sum(pts**2, 1) <= 1]
     lo, hi = np.array([-0.3, 0.2, -2.0]), np.array([0.5, 2.0, 0.6])
     frac = np.mean(np.all((pts >= lo) & (pts <= hi), axis=1))
-    np.testing.assert_allclose(sphere_in_box(c, np.asarray(r), lo, hi), frac * 4 / 3 * np.pi, rtol=5e-3)
+    np.testing.assert_allclose(clipped_volume(c, r, lo, hi), frac * 4 / 3 * np.pi, rtol=5e-3)
     # grid cells partition the particles of a random 3D packing exactly
     x, rad, side = random_cluster(60, 3, key=1, packing=0.3, inflate=1.0)  # all inside the cube
     f = da.Frames(time=[0.0], position=x[None], radius=rad)
@@ -228,11 +238,23 @@ def test_bad_inputs_are_refused_with_the_parameter_named():
         da.fabric(f, network="medium")
     with pytest.raises(ValueError, match="no forces"):
         da.stress(f, volume=1.0)
-    with pytest.raises(ValueError, match="walls"):
+    with pytest.raises(ValueError, match="no walls to bound it"):
         da.porosity(f)
+    with pytest.raises(ValueError, match="no walls to bound it"):
+        da.stress(f)
     with pytest.raises(ValueError, match="region"):
         da.porosity(f, region=(np.ones(2), np.zeros(2)))
     with pytest.raises(ValueError, match="2D"):
         da.rose(da.frames(lattice_state(3, 2)))
     with pytest.raises(TypeError, match="cannot read"):
         da.frames(42)
+
+
+def test_periodic_cell_uses_minimum_image_branch_vectors():
+    side = 0.01
+    x = np.array([[0.0005, 0.005], [side - 0.0005, 0.005]])  # touching across the x boundary, 1 mm apart
+    index, overlap = slots(np.array([0, 1]), np.array([1, 0]), np.full(2, 1e-3), 2)
+    f = da.Frames(time=[0.0], position=x[None], radius=np.full(2, R), contact_index=index[None], contact_overlap=overlap[None],
+                  period=[side, 0.0], single=True)
+    np.testing.assert_allclose(f.branch[0, 0, 0], [-0.001, 0.0], atol=1e-15)
+    np.testing.assert_allclose(da.fabric(f).fabric.values, np.diag([1.0, 0.0]), atol=1e-12)

@@ -156,3 +156,16 @@ def test_best_fit_of_a_group_ignores_the_others():
         da.best_fit_strain(g, particles=[0, 1])
     with pytest.raises(ValueError, match="reference"):
         da.best_fit_strain(g, reference=np.zeros((3, 2)))
+
+
+def test_closed_form_eigenvalues_match_lapack():
+    from jaxdem.analysis._tensor import symmetric_eigenvalues
+
+    rng = np.random.default_rng(9)
+    for dim in (2, 3):
+        a = rng.normal(size=(5000, dim, dim))
+        a = a + np.swapaxes(a, -1, -2)
+        a[:10] = np.eye(dim) * 3.0  # isotropic: a triple (double) root
+        expected = np.linalg.eigvalsh(a)[..., ::-1]
+        np.testing.assert_allclose(symmetric_eigenvalues(a), expected, atol=1e-12 * np.abs(a).max())
+        np.testing.assert_allclose(jax.jit(symmetric_eigenvalues)(jnp.asarray(a)), expected, atol=1e-12 * np.abs(a).max())

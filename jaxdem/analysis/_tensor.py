@@ -55,6 +55,31 @@ def principal(t):
     return w, v * xp.where(sign == 0, 1.0, sign)
 
 
+def symmetric_eigenvalues(t):
+    """Eigenvalues (descending) of symmetric 2x2 or 3x3 tensors in closed form (vectorised).
+
+    2D: mean +- sqrt(((a - b)/2)^2 + c^2). 3D: the trigonometric solution of the
+    characteristic cubic (Smith 1961). Much faster than a LAPACK call per matrix for
+    millions of small tensors; accurate to round-off relative to the largest value.
+    """
+    xp = namespace(t)
+    if t.shape[-1] == 2:
+        mean = 0.5 * (t[..., 0, 0] + t[..., 1, 1])
+        radius = xp.sqrt((0.5 * (t[..., 0, 0] - t[..., 1, 1])) ** 2 + t[..., 0, 1] ** 2)
+        return xp.stack([mean + radius, mean - radius], axis=-1)
+    q = trace(t) / 3.0
+    off = t[..., 0, 1] ** 2 + t[..., 0, 2] ** 2 + t[..., 1, 2] ** 2
+    diag = (t[..., 0, 0] - q) ** 2 + (t[..., 1, 1] - q) ** 2 + (t[..., 2, 2] - q) ** 2
+    p = xp.sqrt((diag + 2.0 * off) / 6.0)
+    safe = xp.where(p > 0, p, 1.0)
+    b = (t - q[..., None, None] * xp.eye(3, dtype=t.dtype)) / safe[..., None, None]
+    r = xp.clip(0.5 * xp.linalg.det(b), -1.0, 1.0)
+    phi = xp.arccos(r) / 3.0
+    first = q + 2.0 * p * xp.cos(phi)
+    third = q + 2.0 * p * xp.cos(phi + 2.0 * xp.pi / 3.0)
+    return xp.stack([first, 3.0 * q - first - third, third], axis=-1)
+
+
 def in_plane_angle(vector):
     """Angle [rad] of a 2D direction in [0, pi) (an axis, not an arrow)."""
     xp = namespace(vector)

@@ -47,7 +47,7 @@ def fabric_tensor(vectors, mask, weights=None):
     xp = namespace(vectors, mask, weights)
     w = xp.asarray(mask, dtype=vectors.dtype) if weights is None else xp.where(mask, weights, 0.0)
     total = xp.sum(w, axis=-1)
-    t = xp.einsum("...c,...ci,...cj->...ij", w, vectors, vectors)
+    t = xp.swapaxes(w[..., None] * vectors, -1, -2) @ vectors  # batched matmul: sum_c w_c v_ci v_cj
     return t / xp.where(total > 0, total, 1.0)[..., None, None]
 
 

@@ -158,8 +158,9 @@ class Frames:
         """(T, N, K, dim) branch vectors l = x_j - x_i [m] (minimum image in a periodic cell)."""
         l = self.gather(self.position) - self.position[:, :, None, :]
         if self.period is not None:
-            p = np.where(self.period > 0, self.period, np.inf)
-            l = l - np.where(np.isfinite(p), p * np.round(l / p), 0.0)
+            periodic = self.period > 0
+            p = np.where(periodic, self.period, 1.0)
+            l = l - np.where(periodic, p * np.round(l / p), 0.0)
         return l
 
     @functools.cached_property
@@ -239,6 +240,8 @@ class Frames:
 
     def box(self) -> tuple[np.ndarray, np.ndarray]:
         """(T, dim) lower and upper corners of the box bounded by axis-aligned walls (box_walls)."""
+        if self.wall_normal is None:
+            raise ValueError("the sample has no walls to bound it: give the region (lower, upper) or the volume explicitly")
         points, normals = self.wall_points(), self.wall_normal
         lower = np.full((self.frames, self.dim), np.nan)
         upper = np.full((self.frames, self.dim), np.nan)

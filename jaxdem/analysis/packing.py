@@ -11,10 +11,12 @@
   the walls, of a given box, or of each cell of a grid in it. Particles that
   span a cell boundary are clipped to it: exactly in 2D (disk-rectangle area
   from the primitive of sqrt(r^2 - u^2), split where the circle crosses the
-  rectangle's edges), and in 3D by integrating that exact cross-section area
-  along x with Gauss-Legendre quadrature on the pieces between the x values
-  where the cross-section circle meets an edge or a corner of the face (smooth
-  pieces; relative error < 1e-6 of a particle's volume in the tests). 2D
+  rectangle's edges), and in 3D exactly for a sphere cut by one face (a
+  spherical cap) and otherwise by integrating an exact cross-section area
+  (circular segment at a box edge, disk-rectangle at a corner) along an axis
+  with Gauss-Legendre quadrature on the pieces between the points where the
+  section circle meets an edge or a corner (smooth pieces; error ~1e-7 of a
+  particle's volume in the tests). 2D
   porosity is an area fraction (disks), whatever the particles' thickness.
 """
 
@@ -123,35 +125,39 @@ _GAUSS = np.polynomial.legendre.leggauss(12)
 
 
 def sphere_in_box(c, r, lower, upper):
-    """Volume of the sphere (c, r) inside the box [lower, upper] (c, lower, upper (..., 3); r (...)).
+    """Volume of the sphere (c, r) inside the box [lower, upper] (c, lower, upper (M, 3); r (M,)).
 
     Integrates the exact cross-section :func:`disk_in_rectangle` along x; the
     integrand is smooth between the x values where the cross-section radius
-    equals the distance to a face edge or corner, and each piece gets an
+    equals the distance to a face edge or corner, and each piece gets a
     12-point Gauss-Legendre rule in a variable that flattens both of its ends.
+    Spheres are grouped by their number of pieces, so that the faces that do
+    not reach a sphere cost nothing.
     """
-    xc, yc, zc = c[..., 0], c[..., 1], c[..., 2]
-    lo = np.maximum(lower[..., 0] - xc, -r)
-    hi = np.maximum(np.minimum(upper[..., 0] - xc, r), lo)
-    dy = [lower[..., 1] - yc, upper[..., 1] - yc]
-    dz = [lower[..., 2] - zc, upper[..., 2] - zc]
-    dists = [np.abs(v) for v in dy + dz] + [np.hypot(a, b) for a in dy for b in dz]
-    cuts = [lo, hi]
-    for d in dists:
-        s = np.sqrt(np.maximum(r * r - d * d, 0.0))
-        cuts += [np.clip(-s, lo, hi), np.clip(s, lo, hi)]
-    u = np.sort(np.stack(np.broadcast_arrays(*cuts), axis=-1), axis=-1)
-    p, q = u[..., :-1], u[..., 1:]
-    # on each piece x = p + (q - p) g(s), g = 3 s^2 - 2 s^3: g' vanishes at both ends, which
-    # smooths the (x - x*)^{3/2} onset of a clipped section there
-    s, weights = _GAUSS
-    s = 0.5 * (s + 1.0)
-    x = p[..., None] + (q - p)[..., None] * (3 * s**2 - 2 * s**3)  # (..., pieces, nodes)
-    weights = 0.5 * weights * 6 * s * (1 - s)
-    rho = np.sqrt(np.maximum(r[..., None, None] ** 2 - x * x, 0.0))
-    e = lambda a: a[..., None, None]
-    area = disk_in_rectangle(e(yc), e(zc), rho, e(lower[..., 1]), e(upper[..., 1]), e(lower[..., 2]), e(upper[..., 2]))
-    return np.sum((q - p) * np.sum(area * weights, axis=-1), axis=-1)
+    xc, yc, zc = c[:, 0], c[:, 1], c[:, 2]
+    lo = np.maximum(lower[:, 0] - xc, -r)
+    hi = np.maximum(np.minimum(upper[:, 0] - xc, r), lo)
+    dy = [lower[:, 1] - yc, upper[:, 1] - yc]
+    dz = [lower[:, 2] - zc, upper[:, 2] - zc]
+    dists = np.stack([np.abs(v) for v in dy + dz] + [np.hypot(a, b) for a in dy for b in dz], axis=1)  # (M, 8)
+    reach = dists < r[:, None]
+    s = np.sqrt(np.maximum(r[:, None] ** 2 - dists**2, 0.0))
+    # cut points inside [lo, hi]; those of faces out of reach are parked at hi (zero-width pieces at the end)
+    cuts = np.where(reach[:, :, None], np.stack([-s, s], axis=2), np.inf).reshape(len(r), -1)
+    cuts = np.where(np.isfinite(cuts), np.clip(cuts, lo[:, None], hi[:, None]), hi[:, None])
+    u = np.sort(np.concatenate([lo[:, None], cuts, hi[:, None]], axis=1), axis=1)
+    pieces = 2 * reach.sum(axis=1) + 1
+    g, weights = _smoothed_gauss()  # g' = 0 at the piece ends smooths the (x - x*)^{3/2} onset of a clipped section
+    out = np.zeros(len(r))
+    for n in np.unique(pieces):
+        m = pieces == n
+        p, q = u[m, :n], u[m, 1 : n + 1]
+        x = p[..., None] + (q - p)[..., None] * g  # (M', pieces, nodes)
+        rho = np.sqrt(np.maximum(r[m, None, None] ** 2 - x * x, 0.0))
+        e = lambda a, m=m: a[m, None, None]
+        area = disk_in_rectangle(e(yc), e(zc), rho, e(lower[:, 1]), e(upper[:, 1]), e(lower[:, 2]), e(upper[:, 2]))
+        out[m] = np.sum((q - p) * np.sum(area * weights, axis=-1), axis=-1)
+    return out
 
 
 def clipped_volume(centre, radius, lower, upper) -> np.ndarray:
@@ -164,14 +170,67 @@ def clipped_volume(centre, radius, lower, upper) -> np.ndarray:
     outside = np.any((centre + radius[..., None] <= lower) | (centre - radius[..., None] >= upper), axis=-1)
     out = np.where(inside, full, 0.0)
     cut = ~inside & ~outside
-    if np.any(cut):
-        c, lo, up = (np.broadcast_to(a, out.shape + (dim,))[cut] for a in (centre, lower, upper))
-        r = np.broadcast_to(radius, out.shape)[cut]
-        if dim == 2:
-            out[cut] = disk_in_rectangle(c[:, 0], c[:, 1], r, lo[:, 0], up[:, 0], lo[:, 1], up[:, 1])
-        else:
-            out[cut] = sphere_in_box(c, r, lo, up)
+    if not np.any(cut):
+        return out
+    c, lo, up = (np.broadcast_to(a, out.shape + (dim,))[cut] for a in (centre, lower, upper))
+    r = np.broadcast_to(radius, out.shape)[cut]
+    if dim == 2:
+        out[cut] = disk_in_rectangle(c[:, 0], c[:, 1], r, lo[:, 0], up[:, 0], lo[:, 1], up[:, 1])
+        return out
+    # depth of each face into the sphere (> 0: the face cuts it off); one face: a spherical cap
+    depth = np.concatenate([lo - (c - r[:, None]), (c + r[:, None]) - up], axis=1)
+    faces = np.sum(depth > 0, axis=1)
+    one = faces == 1
+    t = np.max(depth, axis=1)[one]  # cap height cut off
+    vol = np.empty(len(r))
+    vol[one] = 4.0 / 3.0 * np.pi * r[one] ** 3 - np.pi * t * t * (3 * r[one] - t) / 3.0
+    per_axis = (depth[:, :3] > 0).astype(int) + (depth[:, 3:] > 0)
+    edge = (faces == 2) & (per_axis.max(axis=1) == 1)
+    vol[edge] = _sphere_edge(r[edge], depth[edge])
+    many = np.flatnonzero(~one & ~edge)
+    for start in range(0, len(many), 4096):  # corners (and cells thinner than a particle): quadrature in batches
+        b = many[start : start + 4096]
+        vol[b] = sphere_in_box(c[b], r[b], lo[b], up[b])
+    out[cut] = vol
     return out
+
+
+def _smoothed_gauss():
+    """Gauss-Legendre nodes g(s) and weights on [0, 1] in the variable x = g(s) = 3 s^2 - 2 s^3 (g' = 0 at both ends)."""
+    s, w = _GAUSS
+    s = 0.5 * (s + 1.0)
+    return 3 * s**2 - 2 * s**3, 0.5 * w * 6 * s * (1 - s)
+
+
+def _sphere_edge(r, depth):
+    """Volume of spheres cut by two faces on different axes (an edge of the box).
+
+    Integrated along the axis of the first face (its limits absorb that face); each
+    cross-section is a disk of radius rho(u) cut by one straight line at the signed
+    distance delta = r - depth of the second face: kept area
+    rho^2 (pi - acos(delta / rho)) + delta sqrt(rho^2 - delta^2). Smooth pieces split
+    at rho = |delta|.
+    """
+    order = np.argsort(~(depth > 0), axis=1, kind="stable")[:, :2]  # the two cutting faces (columns of depth)
+    first, second = order[:, 0], order[:, 1]
+    d1 = np.take_along_axis(depth, first[:, None], 1)[:, 0]
+    d2 = np.take_along_axis(depth, second[:, None], 1)[:, 0]
+    lower_face = first < 3
+    a = np.where(lower_face, d1 - r, -r)
+    b = np.where(lower_face, r, r - d1)
+    delta = r - d2
+    s = np.sqrt(np.maximum(r * r - delta * delta, 0.0))
+    u = np.sort(np.stack([a, np.clip(-s, a, b), np.clip(s, a, b), b], axis=1), axis=1)
+    p, q = u[:, :-1], u[:, 1:]
+    g, w = _smoothed_gauss()
+    x = p[..., None] + (q - p)[..., None] * g
+    rho2 = np.maximum(r[:, None, None] ** 2 - x * x, 0.0)
+    rho = np.sqrt(rho2)
+    dl = delta[:, None, None]
+    ratio = np.clip(dl / np.where(rho > 0, rho, 1.0), -1.0, 1.0)
+    partial = rho2 * (np.pi - np.arccos(ratio)) + dl * np.sqrt(np.maximum(rho2 - dl * dl, 0.0))
+    area = np.where(dl >= rho, np.pi * rho2, np.where(dl <= -rho, 0.0, partial))
+    return np.sum((q - p) * np.sum(area * w, axis=-1), axis=-1)
 
 
 def solid_in_cells(position, radius, lower, upper, shape) -> np.ndarray:

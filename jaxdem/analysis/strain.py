@@ -34,7 +34,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from ._tensor import deviator, namespace, principal, symmetric, trace
+from ._tensor import deviator, namespace, symmetric, symmetric_eigenvalues, trace
 from .frames import frames as as_frames
 
 
@@ -55,8 +55,8 @@ def best_fit_gradient(reference, current, mask=None):
     u = current - reference
     xr = reference - xp.sum(w * reference, axis=-2, keepdims=True) / n
     ur = u - xp.sum(w * u, axis=-2, keepdims=True) / n
-    a = xp.einsum("...pi,...pj->...ij", w * ur, xr)
-    b = xp.einsum("...pi,...pj->...ij", w * xr, xr)
+    a = xp.swapaxes(w * ur, -1, -2) @ xr  # sum_p w u'_i X'_j
+    b = xp.swapaxes(w * xr, -1, -2) @ xr
     return xp.swapaxes(xp.linalg.solve(b, xp.swapaxes(a, -1, -2)), -1, -2)
 
 
@@ -68,7 +68,7 @@ def strain_of(gradient):
 def strain_invariants(eps) -> dict:
     """``volumetric`` tr eps, ``deviatoric`` (see module docstring), ``principal`` (descending)."""
     xp = namespace(eps)
-    values, _ = principal(eps)
+    values = symmetric_eigenvalues(eps)  # eps is symmetric; descending
     if eps.shape[-1] == 2:
         dev = values[..., 0] - values[..., 1]
     else:
@@ -160,7 +160,7 @@ def delaunay_strain(data, reference=0, particles=None, min_quality: float = 1e-6
     simplices, edges, det = simplices[keep], edges[keep], det[keep]
     u = f.position - ref[None]
     du = u[:, simplices[:, 1:]] - u[:, simplices[:, :1]]  # (T, S, d, d)
-    grad = np.swapaxes(np.einsum("sab,tsbc->tsac", np.linalg.inv(edges), du), -1, -2)
+    grad = np.swapaxes(np.linalg.inv(edges)[None] @ du, -1, -2)
     volume = np.abs(det) / (2.0 if f.dim == 2 else 6.0)
     variables = _strain_variables(f, grad, ("time", "simplex"))
     variables["vertices"] = (("simplex", "vertex"), simplices, None)

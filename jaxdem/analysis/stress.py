@@ -53,7 +53,7 @@ def love_weber(force, lever, mask, volume):
     """
     xp = namespace(force, lever, mask, volume)
     f = xp.where(mask[..., None], force, 0.0)
-    return -xp.einsum("...ci,...cj->...ij", f, lever) / xp.asarray(volume)[..., None, None]
+    return -(xp.swapaxes(f, -1, -2) @ lever) / xp.asarray(volume)[..., None, None]  # batched matmul: sum_c f_ci l_cj
 
 
 def invariants(sigma) -> dict:
