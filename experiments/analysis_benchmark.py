@@ -102,7 +102,7 @@ def main(argv=None):
         print(f"{seconds:8.2f} s  {name}", flush=True)
     total = sum(s for _, s in rows)
     z = float(da.coordination(f).Z[-1])
-    machine = f"{platform.processor() or platform.machine()}, {_cpu_count()} cores ({platform.system()}), Python {platform.python_version()}, NumPy {np.__version__}"
+    machine = f"{_cpu_model()}, {_cpu_count()} cores ({platform.system()}), Python {platform.python_version()}, NumPy {np.__version__}"
     lines = [
         "# Analysis performance",
         "",
@@ -111,7 +111,7 @@ def main(argv=None):
          "(FCC packing compressed by the top wall; simulation time not included)."),
         "",
         f"- date: {datetime.date.today().isoformat()}",
-        f"- machine: {machine}; shared with other jobs while measured",
+        f"- machine: {machine}; CPU only; load average {_load():.1f} when finished (other jobs share the machine: upper bounds)",
         "",
         "| measure (all 100 frames) | seconds |",
         "|---|---:|",
@@ -133,6 +133,22 @@ def main(argv=None):
 
 def _geometry(f):
     return f.branch, f.normal, f.arm, f.unique, f.normal_force
+
+
+def _cpu_model():
+    try:
+        for line in Path("/proc/cpuinfo").read_text().splitlines():
+            if line.startswith("model name"):
+                return line.split(":", 1)[1].strip()
+    except OSError:
+        pass
+    return platform.processor() or platform.machine()
+
+
+def _load():
+    import os
+
+    return os.getloadavg()[0]
 
 
 def _cpu_count():

@@ -22,7 +22,8 @@ stress servo exists yet, so every wall moves at a prescribed velocity):
    to show.)
 
 The records go to experiments/results/gallery.h5 (a jaxdem results file);
-the pictures to docs/gallery/*.png, described in docs/gallery.md.
+the pictures to docs/gallery/*.png, described in docs/gallery.md. A 3D section
+picture comes from the settle scene (432 spheres poured into a box).
 """
 
 from __future__ import annotations
@@ -228,6 +229,20 @@ def draw():
     return out
 
 
+def settled_pile():
+    """A 3D scene for the section plot: the settle scene (432 spheres poured into a box), 0.3 s of settling."""
+    from jaxdem import scenes
+
+    system, state, search = scenes.settle(6)
+    sim = jd.init(system, state, search)
+    sim, traj = jd.run(system, sim, 30_000, record_every=30_000, record=("position", "contacts"))
+    f = da.frames(traj, sim.state)
+    ps = da.particle_stress(f).isel(time=-1)
+    return plot.particles(f.position[-1], f.radius, color=ps.p.values, axis=1, label="particle mean stress p [Pa]",
+                          path=PICTURES / "section_3d_particle_stress.png",
+                          title="3D: section y = mid-width of a settled pile (432 spheres)")
+
+
 def main(argv=None):
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--reuse", action="store_true", help="draw from the cached results file")
@@ -235,6 +250,7 @@ def main(argv=None):
     if not (args.reuse and RESULTS.exists()):
         simulate()
     draw()
+    settled_pile()
     return 0
 
 
