@@ -5,13 +5,13 @@ count, the layout ParaView and the VTK readers expect), one file per frame,
 and a ``.pvd`` collection that ParaView opens as a time series:
 
 * particles: one vertex per particle at its centre; point data ``radius``
-  (use ParaView's Glyph filter, sphere, scale by ``radius``, factor 2 ... or 1
-  with "scale by radius"), ``velocity``, ``angular_velocity``, ``displacement``
+  (ParaView: Glyph filter, sphere glyph, scale array ``radius``, scale
+  factor 2 for the unit-diameter sphere source), ``velocity``, ``angular_velocity``, ``displacement``
   (from the first frame), ``contacts`` (number), and the particle ``stress``
   tensor (compression positive) when forces are known;
-* contacts: one line between the two centres per contact (each once);
-  cell data ``normal_force``, ``force`` (on the lower-index particle... see
-  below), ``overlap`` and ``strong`` (1 for f_n > mean f_n).
+* contacts: one line between the two centres per contact (each once, from
+  the lower to the higher particle index); cell data ``normal_force``,
+  ``force`` (see below), ``overlap`` and ``strong`` (1 for f_n > mean f_n).
 
 2D samples are written in the z = 0 plane (vectors padded with zero z;
 the spin about z becomes the vector (0, 0, w)). ``force`` is the force exerted

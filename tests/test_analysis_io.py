@@ -143,3 +143,13 @@ def test_plots_draw_real_data(run2d, tmp_path):
     np.testing.assert_allclose(radius, [1.0, np.sqrt(0.75)])
     assert idx.tolist() == [0, 1] and keep == (0, 2)
     np.testing.assert_allclose(centre, [[0, 0], [0, 0]])
+
+
+def test_contact_index_decoded_as_float_with_nan_is_read_as_empty(run2d):
+    _, sim, traj = run2d
+    fields = dict(traj.fields)
+    index = fields["contact_index"].astype(float)
+    index[index < 0] = np.nan  # what xarray makes of an integer variable with a fill value
+    fields["contact_index"] = index
+    f = da.frames(jd.Trajectory(traj.time, traj.step, fields), sim.state)
+    np.testing.assert_array_equal(f.unique, da.frames(traj, sim.state).unique)

@@ -93,7 +93,10 @@ class Frames:
         if self.thickness is not None and (dim != 2 or not self.thickness > 0):
             raise ValueError(f"thickness applies to 2D only and must be > 0 m; got {self.thickness} in {dim}D")
         if self.contact_index is not None:
-            self.contact_index = np.asarray(self.contact_index)
+            index = np.asarray(self.contact_index)
+            if index.dtype.kind == "f":  # read from a file whose fill values xarray decoded to NaN
+                index = np.where(np.isfinite(index), index, -1)
+            self.contact_index = index.astype(np.int64)
             if self.contact_index.shape[:2] != (t, n) or self.contact_index.ndim != 3:
                 raise ValueError(f"contact_index must have shape (T, N, K) = ({t}, {n}, K); got {self.contact_index.shape}")
             if self.contact_overlap is None:
