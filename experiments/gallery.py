@@ -213,7 +213,8 @@ def draw():
     out["porosity_map"] = plot.field_map(po.cell_porosity.isel(time=last), path=PICTURES / "porosity_map.png", label="porosity",
                                          title="local porosity (6 x 6 cells)")
     dist = da.force_distribution(f)
-    out["force_distribution"] = plot.force_distribution(dist.isel(time=[0, last]), path=PICTURES / "force_distribution.png")
+    out["force_distribution"] = plot.force_distribution(dist.isel(time=[0, last]), path=PICTURES / "force_distribution.png",
+                                                        labels=["start of loading", "8 % axial strain"])
     summary = {
         "frames": f.frames, "particles": f.count, "axial_strain": float(axial[last]),
         "q_over_p_love_weber": float(s.ratio[last]), "q_over_p_boundary": float(b.ratio[last]),
