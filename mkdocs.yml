@@ -11,11 +11,14 @@ nav:
       - Running, results files and restart: running.md
       - Examples: examples.md
       - "Specimens: measured": specimens.md
+      - "Analysis gallery (stress, strain, fabric, plots)": gallery.md
   - Physics and design:
       - Design and modelling decisions: design.md
       - Extending (new contact laws): extending.md
   - Accuracy: accuracy.md
-  - Performance: performance.md
+  - Performance:
+      - Settle benchmark against LIGGGHTS: performance.md
+      - Analysis of large trajectories: performance_analysis.md
   - API reference: api.md
 plugins:
   - search

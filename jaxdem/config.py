@@ -225,6 +225,7 @@ class OutputConfig(_Section):
     dir: str = "jaxdem-output"
     name: str | None = None  # results file OUT/NAME.h5, picture OUT/NAME.png (default: the title); log OUT/jaxdem.log
     picture: bool = True
+    vtk: bool = False  # also write OUT/vtk/NAME/ (particles and contacts per record, .pvd collections) for ParaView
 
 
 class WallMotion(_Section):

@@ -96,6 +96,11 @@ def run(cfg: config_mod.RunConfig, out: str | Path | None = None, progress: bool
     with io.ResultsWriter(path, scene.state, attrs=_attrs(scene)) as writer:
         sim = _execute(scene, sim, writer, progress)
     log.info("finished in %.1f s wall time", time.perf_counter() - t0)
+    if cfg.output.vtk:
+        from .vtk import write_frames
+
+        out = write_frames(folder / "vtk" / path.stem, path)
+        log.info("wrote VTK files: %s", out)
     return sim, path
 
 

@@ -132,7 +132,8 @@ def particles(position, radius, color=None, path=None, ax=None, cmap="viridis", 
     Args:
       color: (N,) values (rotation, displacement, stress ...), or ``None`` for plain grey.
       symmetric: colour scale symmetric about zero (signed fields such as rotation).
-      axis, at: the slicing plane in 3D (see :func:`section`).
+      axis: normal axis of the slicing plane in 3D (see :func:`section`).
+      at: position of the slicing plane along ``axis`` [m].
     """
     from matplotlib.colors import Normalize
 

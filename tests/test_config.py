@@ -45,7 +45,10 @@ def test_impact_config_gives_the_requested_restitution(tmp_path):
 
 
 def test_box_compression_stages_move_the_top_wall(tmp_path):
+    from jaxdem import vtk
+
     cfg = config.validate({
+        "output": {"vtk": True},
         "particles": {"kind": "lattice", "shape": [3, 3], "radius": 1e-3, "spacing": 2.5e-3},
         "walls": {"lower": [0.0, 0.0], "upper": [7.5e-3, 9e-3]},
         "gravity": [0.0, -9.81],
@@ -58,6 +61,9 @@ def test_box_compression_stages_move_the_top_wall(tmp_path):
     dt = float(ds.attrs["dt"])
     np.testing.assert_allclose(top[:2], 9e-3)  # settle: the lid stays
     np.testing.assert_allclose(top[2:], 9e-3 - 0.002 * dt * (ds["step"].values[2:] - 200), rtol=1e-12)
+    last = vtk.read(tmp_path / "vtk" / "settle" / f"particles_{ds.sizes['time'] - 1:05d}.vtp")  # output.vtk: ParaView files
+    np.testing.assert_allclose(last["points"][:, :2], ds["position"].values[-1])
+    assert (tmp_path / "vtk" / "settle" / "particles.pvd").exists()
 
 
 BAD = [
