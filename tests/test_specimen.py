@@ -198,3 +198,28 @@ def test_layered_compaction_builds_the_layers_to_their_targets():
     assert x[:, 2].max() < 0.008 and np.all(x[:, :2] > 0) and np.all(x[:, :2] < 0.008)
     # the specimen as a whole holds the particles of both layers at about the target porosity
     assert abs(np.mean(res.porosity) - np.mean(res.targets)) < 0.03
+
+
+def test_quality_report_of_a_compacted_specimen():
+    from jaxdem import specimen
+
+    system, state = _loose(100, 0.3)
+    rep = compact.expand_radii(system, state, [0.0, 0.0, 0.0], [L, L, L], porosity=0.45, stages=6, relax_steps=300)
+    q = specimen.quality(rep.sim, system, [0.0, 0.0, 0.0], [L, L, L], layers=3)
+    # the analysis clips the parts of spheres pressed into the walls (delta ~ 0.1 R at 30 kPa): slightly more pore space
+    assert rep.porosity <= float(q.porosity) < rep.porosity + 0.005
+    np.testing.assert_allclose(float(q.void_ratio), float(q.porosity) / (1 - float(q.porosity)))
+    assert 3.5 < float(q.Z) < 8 and float(q.Z_mechanical) >= float(q.Z) * 0.9
+    assert 0 <= float(q.rattler_fraction) < 0.5
+    assert q.layer_porosity.shape == (3,) and float(q.porosity_spread) < 0.1
+    # the Love-Weber mean stress equals the wall stress of the compaction report within 5 % (quasi-static)
+    assert abs(float(q.stress_p) - rep.wall_stress) < 0.05 * rep.wall_stress
+    assert float(q.stress_ratio) < 0.3  # radius expansion loads isotropically (q/p small; 100 spheres: noisy)
+    # the fabric anisotropy is that of the contact normals found by brute force (Ouadfel-Rothenburg a)
+    x, r = np.asarray(rep.sim.state.position), np.asarray(rep.sim.state.radius)
+    pairs = cKDTree(x).query_pairs(2 * r.max(), output_type="ndarray")
+    d = x[pairs[:, 1]] - x[pairs[:, 0]]
+    touching = np.linalg.norm(d, axis=1) < r[pairs].sum(1)
+    n = d[touching] / np.linalg.norm(d[touching], axis=1)[:, None]
+    dev = n.T @ n / len(n) - np.eye(3) / 3
+    np.testing.assert_allclose(float(q.fabric_anisotropy), np.sqrt(1.5 * np.sum((7.5 * dev) ** 2)), rtol=1e-9)
