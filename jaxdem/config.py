@@ -91,6 +91,49 @@ class Explicit(_Section):
     disks: Annotated[float, Field(gt=0)] | None = None
 
 
+class SizeDistribution(_Section):
+    """A size distribution (jaxdem.specimen.psd): ``kind`` uniform (r_min, r_max), lognormal
+    (median, sigma), monodisperse (radius) or grading (sizes = sieve diameters, percent_passing);
+    ``by`` number or mass."""
+
+    kind: Literal["monodisperse", "uniform", "lognormal", "grading"]
+    radius: Positive | None = None  # m (monodisperse)
+    r_min: Positive | None = None  # m (uniform)
+    r_max: Positive | None = None  # m (uniform)
+    median: Positive | None = None  # m (lognormal)
+    sigma: Positive | None = None  # of ln r (lognormal)
+    sizes: list[Positive] | None = None  # sieve diameters [m] (grading)
+    percent_passing: list[float] | None = None  # (grading)
+    by: Literal["number", "mass"] = "number"
+
+    @model_validator(mode="after")
+    def _needs(self):
+        need = {"monodisperse": ("radius",), "uniform": ("r_min", "r_max"), "lognormal": ("median", "sigma"),
+                "grading": ("sizes", "percent_passing")}[self.kind]
+        for key in need:
+            if getattr(self, key) is None:
+                raise ValueError(f"{key}: required for a {self.kind} distribution")
+        return self
+
+
+class RandomPacking(_Section):
+    """``count`` particles with sizes from ``size``, placed without overlap at random (RSA,
+    jaxdem.specimen.generate) in the box ``lower``..``upper``, reproducible from ``seed``."""
+
+    kind: Literal["random"]
+    count: Annotated[int, Field(ge=1)]
+    size: SizeDistribution
+    lower: Vector
+    upper: Vector
+    seed: int = 0
+
+    @model_validator(mode="after")
+    def _box(self):
+        if len(self.lower) not in (2, 3) or len(self.lower) != len(self.upper) or not all(u > lo for lo, u in zip(self.lower, self.upper)):
+            raise ValueError("upper: lower and upper need 2 or 3 components with upper > lower")
+        return self
+
+
 class FromFile(_Section):
     """Particles from a jaxdem results file (positions, velocities, spins, radii, materials of one frame)."""
 
@@ -99,7 +142,7 @@ class FromFile(_Section):
     frame: int = -1
 
 
-Particles = Annotated[SettleLattice | Lattice | Explicit | FromFile, Field(discriminator="kind")]
+Particles = Annotated[SettleLattice | Lattice | Explicit | RandomPacking | FromFile, Field(discriminator="kind")]
 
 
 # ----------------------------------------------------------------------------
@@ -275,7 +318,8 @@ class RunConfig(_Section):
 # the reference page (docs/configs.md is this function's output; a test keeps them equal)
 
 _SECTIONS = [("(top level)", RunConfig), ("particles, kind = \"settle\"", SettleLattice), ("particles, kind = \"lattice\"", Lattice),
-             ("particles, kind = \"explicit\"", Explicit), ("particles, kind = \"file\"", FromFile), ("materials", MaterialsConfig),
+             ("particles, kind = \"explicit\"", Explicit), ("particles, kind = \"random\"", RandomPacking),
+             ("particles.size (kind = \"random\")", SizeDistribution), ("particles, kind = \"file\"", FromFile), ("materials", MaterialsConfig),
              ("contact", ContactConfig), ("walls", WallsConfig), ("walls.planes (array of tables)", Plane), ("time", TimeConfig),
              ("record", RecordConfig), ("neighbours", NeighboursConfig), ("output", OutputConfig), ("stages (array of tables)", Stage),
              ("stages.walls (array of tables)", WallMotion)]
@@ -326,7 +370,7 @@ def reference() -> str:
 # reading
 
 
-_TAGS = ("settle", "lattice", "explicit", "file")
+_TAGS = ("settle", "lattice", "explicit", "random", "file", "monodisperse", "uniform", "lognormal", "grading")
 
 
 def _key_path(loc: tuple) -> str:
@@ -461,6 +505,27 @@ def _particles(p, dtype) -> dict:
             if value is not None:
                 out[name] = np.asarray(value, float)
         return out
+    if p.kind == "random":
+        import jax
+
+        from .specimen import generate, psd
+
+        s = p.size
+        dim = len(p.lower)
+        try:
+            law = {"monodisperse": lambda: psd.Monodisperse(s.radius),
+                   "uniform": lambda: psd.Uniform(s.r_min, s.r_max, by=s.by, dim=dim),
+                   "lognormal": lambda: psd.LogNormal(s.median, s.sigma, by=s.by, dim=dim),
+                   "grading": lambda: psd.Grading(tuple(s.sizes), tuple(s.percent_passing), by=s.by, dim=dim)}[s.kind]()
+        except ValueError as exc:
+            raise ConfigError(f"particles.size: {exc}") from None
+        k_size, k_pos = jax.random.split(jax.random.key(p.seed))
+        radius = law.sample(k_size, p.count)
+        try:
+            pos = generate.random_packing(k_pos, radius, generate.Box(tuple(p.lower), tuple(p.upper)))
+        except generate.GenerationError as exc:
+            raise ConfigError(f"particles: {exc}") from None
+        return dict(position=pos, radius=radius)
     from .io import open as open_results
 
     try:

@@ -85,7 +85,11 @@ BAD = [
     ({"time": {"dt": 1e-5, "dt_fraction": 0.1}}, r"time\.dt_fraction: give 'dt' or 'dt_fraction', not both"),
     ({"time": {"dt_fraction": 1.5}}, r"time\.dt_fraction: Input should be less than 1"),
     ({"record": {"fields": ["pos"]}}, r"record\.fields\.0: Input should be 'position'"),
-    ({"particles": {"kind": "blob"}}, r"particles: .*'blob'.*expected tags: 'settle', 'lattice', 'explicit', 'file'"),
+    ({"particles": {"kind": "blob"}}, r"particles: .*'blob'.*expected tags: 'settle', 'lattice', 'explicit', 'random', 'file'"),
+    ({"particles": {"kind": "random", "count": 9, "size": {"kind": "uniform", "r_min": 1e-3}, "lower": [0.0] * 3, "upper": [1.0] * 3}},
+     r"particles\.size\.r_max: required for a uniform distribution"),
+    ({"particles": {"kind": "random", "count": 9, "size": {"kind": "gauss"}, "lower": [0.0] * 3, "upper": [1.0] * 3}},
+     r"particles\.size\.kind: Input should be 'monodisperse', 'uniform', 'lognormal' or 'grading'; got 'gauss'"),
     ({"stages": [{"name": "a", "steps": 10}], "time": {"steps": 10}}, r"stages: with \[\[stages\]\]"),
 ]
 
@@ -101,6 +105,8 @@ BAD_SCENES = [
     ({"stages": [{"name": "a", "steps": 100, "walls": [{"index": 9, "velocity": [0.0, 0.0, 1.0]}]}]}, r"stages\.0\.walls\.index: wall 9 does not exist \(the scene has 5 walls\)"),
     ({"time": {"steps": 1000}, "record": {"every": 300}}, r"time\.steps: 1000 steps is not a multiple of record\.every \(300 steps\)"),
     ({"particles": {"kind": "file", "path": "/nonexistent.h5"}}, r"particles\.path: cannot open '/nonexistent\.h5'"),
+    ({"particles": {"kind": "random", "count": 5000, "size": {"kind": "monodisperse", "radius": 1e-3}, "lower": [0.0] * 3, "upper": [0.01] * 3}},
+     r"particles: random_packing placed \d+ of 5000 particles"),
     ({"time": {"dt": 1e-3}}, r"time\.dt: dt = 0\.001 s is above the stable limit"),
 ]
 
