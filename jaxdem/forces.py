@@ -32,14 +32,29 @@ class Interactions(NamedTuple):
     wall_force: Array | None  # (W, dim) force exerted by the particles on each wall
 
 
+def branch_vectors(state: State, idx: Array) -> tuple[Array, Array, Array]:
+    """Branch vectors d = x_j - x_i and centre velocities v_i - v_j of every slot, (N, K, dim).
+
+    In a periodic cell d is the minimum image and the relative velocity
+    includes the affine velocity difference across it, -L d (:mod:`jaxdem.cell`).
+    Also returns the gather index (padding slots point at particle 0).
+    """
+    j = jnp.where(idx < state.count, idx, 0)
+    dx = state.position[j] - state.position[:, None]
+    dv = state.velocity[:, None] - state.velocity[j]
+    if state.cell is not None:
+        dx = state.cell.minimum_image(dx)
+        dv = dv - state.cell.affine_velocity(dx)
+    return dx, dv, j
+
+
 def particle_pairs(system, state: State, idx: Array) -> tuple[Contact, PairMaterial]:
     """Contacts and effective materials of every (particle, neighbour slot) pair, (N, K)."""
-    valid = idx < state.count
-    j = jnp.where(valid, idx, 0)
+    dx, dv, j = branch_vectors(state, idx)
     w = state.angular_velocity
     c = sphere_sphere(
-        state.position[:, None], state.position[j], state.velocity[:, None], state.velocity[j], w[:, None], w[j],
-        state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j], valid, system.model.needs_rotation,
+        dx, dv, w[:, None], w[j], state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j],
+        idx < state.count, system.model.needs_rotation,
     )
     return c, system.materials.pair(state.material[:, None], state.material[j])
 
@@ -86,4 +101,6 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         force = force + state.mass[:, None] * system.gravity
     if system.applied_force is not None:
         force = force + system.applied_force
+    if system.damping is not None:
+        force, torque = system.damping(force, torque, state.velocity, state.angular_velocity, state.mass, state.inertia)
     return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force)

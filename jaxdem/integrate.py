@@ -11,12 +11,14 @@ The scheme is second-order accurate and symplectic without damping; it is
 the book's central-difference (leapfrog) scheme written at whole steps.
 
 Driven particles keep their velocity and spin; walls translate with theirs.
+In a periodic cell the drift also deforms the cell (:func:`jaxdem.cell.drift`).
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
+from .cell import drift as periodic_drift
 from .state import State
 
 
@@ -31,6 +33,9 @@ def half_kick(state: State, dt, rotation: bool) -> State:
 
 def drift(state: State, dt, rotation: bool) -> State:
     del rotation  # spheres need no orientation
+    if state.cell is not None:  # fluctuating velocity + affine motion of the cell (jaxdem.cell)
+        position, cell = periodic_drift(state.position, state.velocity, state.cell, dt)
+        return state.replace(position=position, cell=cell)
     state = state.replace(position=state.position + dt * state.velocity)
     if state.walls is not None:
         state = state.replace(walls=state.walls.replace(point=state.walls.point + dt * state.walls.velocity))

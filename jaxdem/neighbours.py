@@ -54,7 +54,42 @@ class AllPairs:
         return jnp.array(False)
 
 
-NeighbourList = Any  # jax_md.partition.NeighborList or AllPairs
+@pytree_dataclass
+class PeriodicList:
+    """A jax-md list built in fractional coordinates of a (deforming) periodic cell.
+
+    jax-md rebuilds when some particle moved skin/2 relative to the cell;
+    :func:`update_periodic` also forces a rebuild when the cell itself has
+    deformed enough since the last build to bring listed-out pairs into range
+    (see there). ``reference_shape`` is the cell shape at that build.
+    """
+
+    inner: Any  # jax_md.partition.NeighborList on fractional coordinates
+    reference_shape: Array  # (dim, dim) cell shape h at the last build
+
+    @property
+    def idx(self) -> Array:
+        return self.inner.idx
+
+    @property
+    def reference_position(self) -> Array:
+        return self.inner.reference_position
+
+    @property
+    def did_buffer_overflow(self) -> Array:
+        """Overflow of a row or cell, or a cell grid the deformed cell made too fine (reallocate).
+
+        jax-md's MALFORMED_BOX bit is not used: jax-md 0.2.29 sets it for every
+        *valid* (upper-triangular) box; :class:`~jaxdem.cell.Cell` validates its
+        shape and an upper-triangular L keeps it upper triangular.
+        """
+        return (self.inner.did_buffer_overflow | self.inner.cell_size_too_small) != 0
+
+
+NeighbourList = Any  # jax_md.partition.NeighborList, PeriodicList or AllPairs
+
+#: a periodic list's cell grid allows the cell to shrink by this fraction before it must be reallocated
+CELL_MARGIN = 0.1
 
 
 @dataclasses.dataclass(frozen=True)
@@ -69,6 +104,8 @@ class NeighbourSearch:
       brute_force: use :class:`AllPairs` instead of a cell list.
       box: extent of the region for the cell grid (free space: particles
         outside it are still found, the grid wraps).
+      periodic: the list is built in the fractional coordinates of a periodic
+        :class:`~jaxdem.cell.Cell` (minimum image; ``allocate`` needs the cell).
     """
 
     cutoff: float
@@ -76,11 +113,16 @@ class NeighbourSearch:
     capacity_multiplier: float = 1.25
     brute_force: bool = False
     box: Any = None
+    periodic: bool = False
     _fns: Any = dataclasses.field(default=None, compare=False, repr=False)
 
     @classmethod
-    def for_particles(cls, position, radius, skin: float | None = None, capacity_multiplier: float = 1.25, brute_force: bool = False, box=None):
-        """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark)."""
+    def for_particles(cls, position, radius, skin: float | None = None, capacity_multiplier: float = 1.25, brute_force: bool = False, box=None, cell=None):
+        """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark).
+
+        With a periodic ``cell`` the list uses jax-md's ``periodic_general``
+        space in fractional coordinates (``box`` is then ignored).
+        """
         radius = np.asarray(radius)
         r_max = float(radius.max())
         skin = 0.2 * r_max if skin is None else float(skin)
@@ -88,6 +130,17 @@ class NeighbourSearch:
             raise ValueError(f"skin must be > 0 m; got {skin}")
         if capacity_multiplier < 1:
             raise ValueError(f"capacity_multiplier must be >= 1; got {capacity_multiplier}")
+        if cell is not None:
+            from .cell import check
+
+            check(cell, 2 * r_max + skin)
+            shape = jnp.asarray(cell.shape)
+            disp, _ = space.periodic_general(shape, fractional_coordinates=True)
+            fns = partition.neighbor_list(
+                disp, shape, 2 * r_max, dr_threshold=skin, capacity_multiplier=capacity_multiplier, format=partition.Dense,
+                fractional_coordinates=True,
+            )
+            return cls(2 * r_max, skin, capacity_multiplier, brute_force, None, True, fns)
         if box is None:
             pos = np.asarray(position)
             box = np.maximum(pos.max(0) - pos.min(0), 0) + 2 * r_max + skin
@@ -96,11 +149,21 @@ class NeighbourSearch:
         fns = partition.neighbor_list(
             disp, jnp.asarray(box), 2 * r_max, dr_threshold=skin, capacity_multiplier=capacity_multiplier, format=partition.Dense
         )
-        return cls(2 * r_max, skin, capacity_multiplier, brute_force, tuple(box.tolist()), fns)
+        return cls(2 * r_max, skin, capacity_multiplier, brute_force, tuple(box.tolist()), False, fns)
 
-    def allocate(self, position: Array, extra_capacity: int = 0) -> NeighbourList:
+    def allocate(self, position: Array, extra_capacity: int = 0, cell=None) -> NeighbourList:
         if self.brute_force:
             return AllPairs.allocate(position)
+        if self.periodic:
+            if cell is None:
+                raise ValueError("this NeighbourSearch is periodic: allocate(position, cell=state.cell)")
+            # the cell grid is sized for a cell CELL_MARGIN smaller, so that a shrinking cell can lose that
+            # much before jax-md flags the grid as too fine (the runner then reallocates at a chunk start);
+            # the list itself is then built at the true shape by a forced update
+            s = cell.fractional(position)
+            inner = self._fns.allocate(s, extra_capacity=extra_capacity, box=cell.shape * (1.0 - CELL_MARGIN))
+            inner = self._fns.update(s, inner.set(reference_position=jnp.mod(s + 0.5, 1.0)), box=cell.shape)
+            return PeriodicList(inner, cell.shape)
         return self._fns.allocate(position, extra_capacity=extra_capacity)
 
 
@@ -134,6 +197,33 @@ def remap_history(old_idx: Array, new_idx: Array, history: Array) -> Array:
     moved = jax.vmap(lambda h, s: h[s])(history, slot)
     found = found.reshape(found.shape + (1,) * (history.ndim - 2))
     return jnp.where(found, moved, 0.0)
+
+
+def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, reach: float, skin: float):
+    """Update a list in a deforming periodic cell and remap ``history`` if it was rebuilt.
+
+    A pair listed out at the last build was farther than ``reach`` = cutoff +
+    skin. Since then its distance can have shrunk by at most
+    |u_i| + |u_j| + ||F - I|| reach, with u the fluctuating displacements and
+    F = h h_ref^-1 the cell's deformation since the build (||.|| the Frobenius
+    norm, which bounds the spectral one). The list is rebuilt when
+    2 max|u| + ||F - I|| reach exceeds the skin (jax-md alone only watches u).
+    """
+    if isinstance(nbrs, AllPairs):
+        return nbrs, history
+    s = cell.fractional(position)
+    inner = nbrs.inner
+    du = s - inner.reference_position
+    du = (du - jnp.round(du)) @ cell.shape.T
+    strain = cell.shape @ jnp.linalg.inv(nbrs.reference_shape) - jnp.eye(cell.dim)
+    drift = 2.0 * jnp.sqrt(jnp.max(jnp.sum(du * du, axis=-1))) + jnp.sqrt(jnp.sum(strain * strain)) * reach
+    # a reference half a cell away makes jax-md rebuild on this update
+    forced = inner.set(reference_position=jnp.where(drift > skin, jnp.mod(inner.reference_position + 0.5, 1.0), inner.reference_position))
+    new_inner = forced.update(s, box=cell.shape)
+    built = jnp.any(new_inner.reference_position != forced.reference_position)
+    new = PeriodicList(new_inner, jnp.where(built, cell.shape, nbrs.reference_shape))
+    history = jax.lax.cond(built, lambda h: remap_history(nbrs.idx, new.idx, h), lambda h: h, history)
+    return new, history
 
 
 def update(nbrs: NeighbourList, position: Array, history: Array):

@@ -32,6 +32,7 @@ from jax import Array
 from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
+from .damping import validate as damping_validate
 from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, SimulationError
 from .forces import Interactions, interactions, particle_pairs, wall_pairs
 from .integrate import drift, half_kick
@@ -59,6 +60,8 @@ class System:
       gravity: (dim,) acceleration [m/s^2] or ``None``.
       applied_force: (N, dim) constant external force on each particle [N], or ``None``.
       track_energy: accumulate the work of dashpots, sliding and boundaries.
+      damping: :class:`~jaxdem.damping.LocalDamping`,
+        :class:`~jaxdem.damping.ViscousDamping` or ``None`` (quasi-static runs).
     """
 
     model: ContactModel
@@ -67,6 +70,7 @@ class System:
     gravity: Array | None = None
     applied_force: Array | None = None
     track_energy: bool = static_field(default=False)
+    damping: Any = None
 
 
 @pytree_dataclass
@@ -124,6 +128,9 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         raise ValueError(f"System.applied_force must have the shape of the positions {state.position.shape}; got {jnp.shape(system.applied_force)}")
     if system.gravity is not None and jnp.shape(system.gravity) != (state.dim,):
         raise ValueError(f"System.gravity must have shape ({state.dim},); got {jnp.shape(system.gravity)}")
+    damping_validate(system.damping)
+    if system.track_energy and (system.damping is not None or state.cell is not None):
+        raise ValueError("track_energy=True cannot be combined with System.damping or a periodic State.cell (their work is not booked)")
     if check:
         state.validate()
         system.materials.validate()
@@ -132,8 +139,10 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         if count:
             log.warning("initial state has %d overlapping pairs; largest overlap delta/R = %.3g", count, worst)
     if search is None:
-        search = nl.NeighbourSearch.for_particles(state.position, state.radius)
-    nbrs = search.allocate(state.position)
+        search = nl.NeighbourSearch.for_particles(state.position, state.radius, cell=state.cell)
+    if search.periodic != (state.cell is not None) and not search.brute_force:
+        raise ValueError("the NeighbourSearch must be built with cell=state.cell for a periodic state (and without one otherwise)")
+    nbrs = search.allocate(state.position, cell=state.cell)
     dim = state.dim
     history = jnp.zeros(nbrs.idx.shape + (dim,), state.position.dtype)
     wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, dim), state.position.dtype)
@@ -159,11 +168,20 @@ def _torque(system, state, inter: Interactions):
 
 def step(system: System, sim: SimState) -> SimState:
     """Advance one time step (pure; see the module docstring for the phases)."""
+    return advance(system, sim)[0]
+
+
+def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
+    """:func:`step`, also returning the step's :class:`~jaxdem.forces.Interactions` (for measurements)."""
     dt = system.dt
     rotation = system.model.needs_rotation
     state = half_kick(sim.state, dt, rotation)
     state = drift(state, dt, rotation)
-    nbrs, history = nl.update(sim.neighbours, state.position, sim.history)
+    if state.cell is None:
+        nbrs, history = nl.update(sim.neighbours, state.position, sim.history)
+    else:
+        reach = sim.search.cutoff + sim.search.skin
+        nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin)
     inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt)
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
@@ -175,7 +193,7 @@ def step(system: System, sim: SimState) -> SimState:
     return SimState(
         state, nbrs, inter.history, inter.wall_history, inter.wall_force, sim.time + dt, sim.step + 1, ledger,
         sim.error | error, jnp.where(first, sim.step + 1, sim.error_step), sim.search,
-    )
+    ), inter
 
 
 def _account(system: System, ledger: Ledger, state: State, idx: Array, inter: Interactions, dt) -> Ledger:
@@ -327,7 +345,7 @@ def reallocate(sim: SimState, extra_capacity: int) -> SimState:
     """A larger neighbour list at the current positions, with the history carried over."""
     if sim.search is None:
         raise ValueError("this SimState has no NeighbourSearch; create it with jaxdem.init")
-    new = sim.search.allocate(sim.state.position, extra_capacity=extra_capacity)
+    new = sim.search.allocate(sim.state.position, extra_capacity=extra_capacity, cell=sim.state.cell)
     history = jax.jit(nl.remap_history)(sim.neighbours.idx, new.idx, sim.history)
     return sim.replace(neighbours=new, history=history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32))
 

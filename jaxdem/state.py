@@ -20,6 +20,7 @@ from jax import Array
 
 from ._pytree import pytree_dataclass
 from ._validate import require, require_finite
+from .cell import Cell
 from .materials import Materials
 
 
@@ -99,6 +100,9 @@ class State:
       driven: (N,) bool; a driven particle keeps its velocity and spin (zero
         for a fixed one) whatever the forces; it still exerts forces.
       walls: planes, or ``None`` for a scene without walls.
+      cell: periodic :class:`~jaxdem.cell.Cell`, or ``None`` for free space.
+        With a cell, ``position`` is kept wrapped into it and ``velocity`` is
+        the velocity relative to the cell's homogeneous flow.
     """
 
     position: Array
@@ -112,6 +116,7 @@ class State:
     material: Array
     driven: Array
     walls: Planes | None = None
+    cell: Cell | None = None
 
     @property
     def dim(self) -> int:
@@ -133,6 +138,7 @@ class State:
         driven=None,
         walls: Planes | None = None,
         thickness: float | None = None,
+        cell: Cell | None = None,
     ) -> "State":
         """Particles with masses and inertias derived from the material density."""
         position = jnp.asarray(position, dtype=float)
@@ -159,7 +165,13 @@ class State:
         driven = jnp.zeros(n, bool) if driven is None else jnp.broadcast_to(jnp.asarray(driven, dtype=bool), (n,))
         if walls is not None and walls.point.shape[1] != dim:
             raise ValueError(f"walls are {walls.point.shape[1]}-dimensional but particles are {dim}-dimensional")
-        state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls)
+        if cell is not None:
+            if cell.dim != dim:
+                raise ValueError(f"the cell is {cell.dim}-dimensional but particles are {dim}-dimensional")
+            if walls is not None:
+                raise ValueError("a periodic cell and walls cannot be combined; pass walls=None or cell=None")
+            position = cell.fractional(position) @ cell.shape.T
+        state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls, cell)
         state.validate()
         return state
 
@@ -181,10 +193,18 @@ def overlaps(state: State) -> tuple[int, float]:
 
     x = np.asarray(state.position)
     r = np.asarray(state.radius)
-    pairs = cKDTree(x).query_pairs(2.0 * float(r.max()), output_type="ndarray")
+    if state.cell is None:
+        pairs = cKDTree(x).query_pairs(2.0 * float(r.max()), output_type="ndarray")
+    else:  # search in fractional space scaled by the widths, then take the minimum image
+        s = np.asarray(state.cell.fractional(state.position)) % 1.0
+        reach = 2.0 * float(r.max()) * float(np.linalg.norm(np.linalg.inv(np.asarray(state.cell.shape))))
+        pairs = cKDTree(np.minimum(s, np.nextafter(1.0, 0.0)), boxsize=1.0).query_pairs(min(reach, 0.5), output_type="ndarray")
     count, worst = 0, 0.0
     if len(pairs):
-        d = np.linalg.norm(x[pairs[:, 0]] - x[pairs[:, 1]], axis=1)
+        dx = x[pairs[:, 0]] - x[pairs[:, 1]]
+        if state.cell is not None:
+            dx = np.asarray(state.cell.minimum_image(dx))
+        d = np.linalg.norm(dx, axis=1)
         delta = r[pairs[:, 0]] + r[pairs[:, 1]] - d
         hit = delta > 0
         count += int(hit.sum())

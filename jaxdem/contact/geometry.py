@@ -73,15 +73,20 @@ def _safe_norm(v: Array, valid: Array) -> Array:
     return jnp.sqrt(jnp.where(valid, r2, 1.0))
 
 
-def sphere_sphere(xi, xj, vi, vj, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) -> Contact:
-    """Contact between spheres (disks) i and j; ``valid`` masks padding slots."""
-    dx = xj - xi
+def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) -> Contact:
+    """Contact between spheres (disks) i and j; ``valid`` masks padding slots.
+
+    Args:
+      dx: branch vector x_j - x_i (the minimum image in a periodic cell).
+      dv: relative velocity of the centres v_i - v_j (in a deforming cell it
+        includes the affine part -L dx, see :mod:`jaxdem.cell`).
+    """
     valid = valid & (jnp.sum(dx * dx, axis=-1) > 0)
     dist = _safe_norm(dx, valid)
     n = dx / dist[..., None]
     overlap = ri + rj - dist
     arm_i = (dist**2 + ri**2 - rj**2) / (2 * dist)
-    v = vi - vj
+    v = dv
     if rotation:
         arm_j = dist - arm_i
         v = v + spin_cross(wi, arm_i[..., None] * n) + spin_cross(wj, arm_j[..., None] * n)

@@ -38,6 +38,7 @@ class ContactOutput(NamedTuple):
     normal_damping_force: Array  # (dim,) dashpot part of the normal force on i [N]
     tangential_damping_force: Array  # (dim,) dashpot part of the tangential force on i [N]
     tangential_spring_force: Array  # (dim,) spring part of the tangential force on i [N]
+    normal_stiffness: Array  # () tangent normal stiffness dF_n/d(delta), zero when not in contact [N/m]
 
 
 @pytree_dataclass
@@ -76,12 +77,14 @@ class ContactModel:
         force = -fn.total[..., None] * c.normal
         zero = jnp.zeros_like(fn.total)
         overlap = jnp.where(c.active, c.overlap, zero)
+        stiffness = jnp.where(c.active, fn.stiffness, zero)
         if self.tangential is None:
             torque = jnp.zeros(force.shape[:-1] + (0,), force.dtype)
             zeros = jnp.zeros_like(force)
-            return ContactOutput(force, torque, history, overlap, fn.total, fn.energy, zero, normal_damping, zeros, zeros)
+            return ContactOutput(force, torque, history, overlap, fn.total, fn.energy, zero, normal_damping, zeros, zeros, stiffness)
         ft = self.tangential(c, mat, fn, history, dt)
         torque = c.arm[..., None] * cross(c.normal, ft.force)
         return ContactOutput(
-            force + ft.force, torque, ft.history, overlap, fn.total, fn.energy, ft.energy, normal_damping, ft.damping_force, ft.spring_force
+            force + ft.force, torque, ft.history, overlap, fn.total, fn.energy, ft.energy, normal_damping, ft.damping_force, ft.spring_force,
+            stiffness,
         )

@@ -1,0 +1,109 @@
+"""Drained triaxial compression of a dense and a loose random periodic packing (3D).
+
+    python -m experiments.triaxial [--n 2000] [--strain 0.2] [--pressure 1e5]
+
+One random gas (seed 0) is consolidated isotropically to p0 twice: with
+frictionless contacts (dense specimen) and with mu = 1 (loose specimen);
+both are then sheared with mu = 0.3 at a constant axial strain rate while
+the lateral stresses are held at p0 by the servo. Results: one netCDF file
+per specimen in experiments/results/, a summary JSON, and docs/triaxial.png
+(q/p and volumetric strain against axial strain).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import platform
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+
+import numpy as np  # noqa: E402
+
+from jaxdem.lab import scenes  # noqa: E402
+
+ROOT = Path(__file__).resolve().parents[1]
+RESULTS = ROOT / "experiments" / "results"
+
+#: material (soft-ish glass-bead analogue: E/p0 = 1000 keeps the time step affordable on a CPU)
+MATERIAL = {"young": 1e8, "poisson": 0.3, "density": 2650.0, "restitution": 0.5, "radius": 1e-3, "width": 0.2}
+SHEAR_FRICTION = 0.3
+PREPARATION = {"dense": 0.0, "loose": 1.0}
+
+
+def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, record_every: int) -> dict:
+    out = {}
+    for name, prep_friction in PREPARATION.items():
+        t0 = time.perf_counter()
+        system, lab = scenes.periodic_specimen(n=n, dim=3, seed=0, fraction=0.25, damping=0.2, friction=SHEAR_FRICTION, **MATERIAL)
+        lab, _ = scenes.consolidate(system, lab, pressure, friction=prep_friction, max_rate=strain_per_step / float(system.dt) * 5,
+                                    record_every=record_every, max_steps=400_000)
+        t1 = time.perf_counter()
+        rate = strain_per_step / float(system.dt)
+        lab, ds = scenes.drained_triaxial(system, lab, rate, axial_strain, confining=pressure, record_every=record_every)
+        t2 = time.perf_counter()
+        ds.attrs.update(specimen=name, preparation_friction=prep_friction, shear_friction=SHEAR_FRICTION, n=n)
+        RESULTS.mkdir(parents=True, exist_ok=True)
+        ds.to_netcdf(RESULTS / f"triaxial_{name}.nc", engine="h5netcdf")
+        lateral = np.stack([ds.stress.values[:, i, i] for i in range(2)], 1)
+        out[name] = {
+            "initial_void_ratio": float(ds.void_ratio[0]),
+            "peak_stress_ratio": float(ds.stress_ratio.max()),
+            "axial_strain_at_peak": float(ds.axial_strain[int(ds.stress_ratio.argmax())]),
+            "final_stress_ratio": float(ds.stress_ratio[-1]),
+            "final_volumetric_strain": float(ds.volumetric_strain[-1]),
+            "min_volumetric_strain": float(ds.volumetric_strain.min()),
+            "max_lateral_stress_error": float(np.max(np.abs(lateral[1:] / pressure - 1))),
+            "max_inertial_number": float(ds.inertial_number[1:].max()),
+            "mean_unbalanced_force_ratio": float(ds.unbalanced_force_ratio[1:].mean()),
+            "consolidation_s": t1 - t0,
+            "shear_s": t2 - t1,
+            "shear_steps": int(round(float(ds.time[-1] - ds.time[0]) / float(system.dt))),
+            "dt": float(system.dt),
+        }
+        print(name, out[name], flush=True)
+    return out
+
+
+def plot(path: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    import xarray as xr
+
+    fig, (a, b) = plt.subplots(1, 2, figsize=(10, 4))
+    for name, style in (("dense", "-"), ("loose", "--")):
+        ds = xr.open_dataset(RESULTS / f"triaxial_{name}.nc", engine="h5netcdf")
+        a.plot(100 * ds.axial_strain, ds.stress_ratio, style, label=f"{name} (e0 = {float(ds.void_ratio[0]):.3f})")
+        b.plot(100 * ds.axial_strain, 100 * ds.volumetric_strain, style, label=name)
+    a.set(xlabel="axial strain [%]", ylabel="q / p", title="drained triaxial, periodic cell")
+    b.set(xlabel="axial strain [%]", ylabel="volumetric strain [%] (compression +)")
+    b.axhline(0, color="0.7", lw=0.8)
+    a.legend(), b.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__, formatter_class=argparse.RawDescriptionHelpFormatter)
+    ap.add_argument("--n", type=int, default=2000)
+    ap.add_argument("--strain", type=float, default=0.2)
+    ap.add_argument("--pressure", type=float, default=1e5)
+    ap.add_argument("--strain-per-step", type=float, default=1.5e-5)
+    ap.add_argument("--record-every", type=int, default=500)
+    args = ap.parse_args()
+    summary = run(args.n, args.strain, args.pressure, args.strain_per_step, args.record_every)
+    summary["machine"] = f"{platform.node()} {platform.processor() or platform.machine()}, jax {jax.__version__}, float64, CPU"
+    summary["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    summary["args"] = vars(args)
+    (RESULTS / "triaxial.json").write_text(json.dumps(summary, indent=2))
+    plot(ROOT / "docs" / "triaxial.png")
+
+
+if __name__ == "__main__":
+    main()

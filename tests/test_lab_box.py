@@ -1,0 +1,37 @@
+"""Servo-controlled wall box (O'Sullivan 2011 §5.2): boundary stress vs Love-Weber, lateral servo."""
+
+import numpy as np
+import pytest
+
+from jaxdem.lab import scenes
+
+P0 = 1.0e5
+
+
+@pytest.fixture(scope="module")
+def consolidated():
+    system, lab = scenes.box_specimen(n=120, dim=3, seed=1, fraction=0.25, young=1e8, friction=0.3)
+    lab, rec = scenes.consolidate(system, lab, P0, max_rate=20.0, record_every=200, max_steps=60_000, tolerance=0.005)
+    return system, lab, rec
+
+
+def test_love_weber_equals_boundary_stress_in_equilibrium(consolidated):
+    _, lab, rec = consolidated
+    assert rec["unbalanced"][-1] < 0.005
+    boundary = np.diagonal(rec["stress"][-1])
+    love_weber = rec["contact_stress"][-1]
+    np.testing.assert_allclose(boundary, P0, rtol=0.005)
+    np.testing.assert_allclose(np.diagonal(love_weber), boundary, rtol=0.01)
+    assert np.abs(love_weber - np.diag(np.diagonal(love_weber))).max() < 0.01 * P0  # principal axes = box axes
+
+
+def test_servo_holds_the_lateral_stress_through_a_triaxial_test(consolidated):
+    system, lab, _ = consolidated
+    rate = 2e-5 / float(system.dt)
+    lab, ds = scenes.drained_triaxial(system, lab, rate, 0.02, confining=P0, record_every=200)
+    lateral = np.stack([ds.stress.values[:, i, i] for i in range(2)], 1)[1:]
+    np.testing.assert_allclose(lateral, P0, rtol=0.01)
+    assert float(ds.q[-1]) > 0.3 * P0  # the axial stress did rise
+    assert float(ds.axial_strain[-1]) == pytest.approx(0.02, rel=0.05)
+    # and the walls moved: the lateral walls followed the servo
+    assert abs(float(ds.strain[-1, 0])) > 1e-4
