@@ -40,7 +40,7 @@ def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, re
     for name, prep_friction in PREPARATION.items():
         t0 = time.perf_counter()
         system, lab = scenes.periodic_specimen(n=n, dim=3, seed=0, fraction=0.25, damping=0.2, friction=SHEAR_FRICTION, **MATERIAL)
-        lab, _ = scenes.consolidate(system, lab, pressure, friction=prep_friction, max_rate=strain_per_step / float(system.dt) * 5,
+        lab, _ = scenes.consolidate(system, lab, pressure, friction=prep_friction, max_rate=2 * strain_per_step / float(system.dt),
                                     record_every=record_every, max_steps=400_000)
         t1 = time.perf_counter()
         rate = strain_per_step / float(system.dt)

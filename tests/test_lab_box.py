@@ -22,7 +22,9 @@ def test_love_weber_equals_boundary_stress_in_equilibrium(consolidated):
     love_weber = rec["contact_stress"][-1]
     np.testing.assert_allclose(boundary, P0, rtol=0.005)
     np.testing.assert_allclose(np.diagonal(love_weber), boundary, rtol=0.01)
-    assert np.abs(love_weber - np.diag(np.diagonal(love_weber))).max() < 0.01 * P0  # principal axes = box axes
+    # moment balance: the Love-Weber tensor is symmetric in equilibrium (the off-diagonal part need not
+    # vanish: frictionless walls may carry a non-uniform pressure)
+    assert np.abs(love_weber - love_weber.T).max() < 0.001 * P0
 
 
 def test_servo_holds_the_lateral_stress_through_a_triaxial_test(consolidated):

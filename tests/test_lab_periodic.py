@@ -1,0 +1,50 @@
+"""Controlled tests on a small random periodic specimen: constant volume, oedometric, simple shear."""
+
+import numpy as np
+import pytest
+
+from jaxdem.lab import scenes
+
+P0 = 1.0e5
+
+
+@pytest.fixture(scope="module")
+def consolidated():
+    system, lab = scenes.periodic_specimen(n=100, dim=3, seed=2, fraction=0.25, young=1e8, friction=0.3)
+    lab, rec = scenes.consolidate(system, lab, P0, max_rate=20.0, record_every=200, max_steps=60_000)
+    return system, lab, rec
+
+
+def test_consolidation_reaches_the_target_in_equilibrium(consolidated):
+    _, lab, rec = consolidated
+    np.testing.assert_allclose(np.diagonal(rec["stress"][-1]), P0, rtol=0.01)
+    assert rec["unbalanced"][-1] < 0.01
+    assert 2 * rec["contacts"][-1] / lab.sim.state.count > 4.0  # a jammed, load-bearing packing
+
+
+def test_constant_volume_shearing_keeps_the_volume_and_gives_an_undrained_path(consolidated):
+    system, lab, _ = consolidated
+    lab, ds = scenes.constant_volume(system, lab, 3e-5 / float(system.dt), 0.03, record_every=200)
+    assert np.abs(ds.volumetric_strain.values).max() < 1e-6
+    assert float(ds.axial_strain[-1]) == pytest.approx(0.03, rel=0.05)
+    assert float(ds.q[-1]) > 0.2 * P0  # deviator builds up
+    assert abs(float(ds.p[-1]) - float(ds.p[0])) > 0.02 * P0  # p moves: the undrained path is not vertical
+
+
+def test_oedometric_compression_keeps_the_lateral_strains_zero(consolidated):
+    system, lab, _ = consolidated
+    lab, ds = scenes.oedometric(system, lab, 3e-5 / float(system.dt), 0.01, record_every=200)
+    np.testing.assert_allclose(ds.strain.values[:, :2], 0.0, atol=1e-14)
+    sigma = ds.stress.values
+    k0 = sigma[-1, 0, 0] / sigma[-1, 2, 2]
+    assert sigma[-1, 2, 2] > 1.3 * P0 and 0.2 < k0 < 1.0
+
+
+def test_simple_shear_holds_the_normal_stress(consolidated):
+    system, lab, _ = consolidated
+    lab, ds = scenes.simple_shear(system, lab, 3e-5 / float(system.dt), 0.05, normal_stress=P0, record_every=200)
+    sigma = ds.stress.values
+    np.testing.assert_allclose(sigma[1:, 2, 2], P0, rtol=0.01)
+    assert float(ds.shear_strain[-1]) == pytest.approx(0.05, rel=0.05)
+    assert np.mean(-sigma[-5:, 0, 2]) > 0.1 * P0  # shear stress mobilised (sign: compression-positive convention)
+    np.testing.assert_allclose(ds.strain.values[:, :2], 0.0, atol=1e-14)
