@@ -3,8 +3,8 @@
     python -m experiments.triaxial [--n 2000] [--strain 0.2] [--pressure 1e5]
 
 One random gas (seed 0) is consolidated isotropically to p0 twice: with
-frictionless contacts (dense specimen) and with mu = 1 (loose specimen);
-both are then sheared with mu = 0.3 at a constant axial strain rate while
+frictionless contacts (dense specimen) and with mu = 0.5 (loose specimen);
+both are then sheared with mu = 0.5 at a constant axial strain rate while
 the lateral stresses are held at p0 by the servo. Results: one netCDF file
 per specimen in experiments/results/, a summary JSON, and docs/triaxial.png
 (q/p and volumetric strain against axial strain).
@@ -31,8 +31,8 @@ RESULTS = ROOT / "experiments" / "results"
 
 #: material (soft-ish glass-bead analogue: E/p0 = 1000 keeps the time step affordable on a CPU)
 MATERIAL = {"young": 1e8, "poisson": 0.3, "density": 2650.0, "restitution": 0.5, "radius": 1e-3, "width": 0.2}
-SHEAR_FRICTION = 0.3
-PREPARATION = {"dense": 0.0, "loose": 1.0}
+SHEAR_FRICTION = 0.5
+PREPARATION = {"dense": 0.0, "loose": SHEAR_FRICTION}
 
 
 def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, record_every: int) -> dict:

@@ -88,9 +88,6 @@ class PeriodicList:
 
 NeighbourList = Any  # jax_md.partition.NeighborList, PeriodicList or AllPairs
 
-#: a periodic list's cell grid allows the cell to shrink by this fraction before it must be reallocated
-CELL_MARGIN = 0.1
-
 
 @dataclasses.dataclass(frozen=True)
 class NeighbourSearch:
@@ -136,9 +133,12 @@ class NeighbourSearch:
             check(cell, 2 * r_max + skin)
             shape = jnp.asarray(cell.shape)
             disp, _ = space.periodic_general(shape, fractional_coordinates=True)
+            # no cell list: jax-md 0.2.29's cell list in fractional coordinates misses pairs (measured: 37 of
+            # ~400 contacts of a 150-sphere cell with 4 cells per side); candidates are all pairs at a rebuild,
+            # pruned to the dense (N, K) list, so a step still costs O(N K)
             fns = partition.neighbor_list(
                 disp, shape, 2 * r_max, dr_threshold=skin, capacity_multiplier=capacity_multiplier, format=partition.Dense,
-                fractional_coordinates=True,
+                fractional_coordinates=True, disable_cell_list=True,
             )
             return cls(2 * r_max, skin, capacity_multiplier, brute_force, None, True, fns)
         if box is None:
@@ -157,12 +157,7 @@ class NeighbourSearch:
         if self.periodic:
             if cell is None:
                 raise ValueError("this NeighbourSearch is periodic: allocate(position, cell=state.cell)")
-            # the cell grid is sized for a cell CELL_MARGIN smaller, so that a shrinking cell can lose that
-            # much before jax-md flags the grid as too fine (the runner then reallocates at a chunk start);
-            # the list itself is then built at the true shape by a forced update
-            s = cell.fractional(position)
-            inner = self._fns.allocate(s, extra_capacity=extra_capacity, box=cell.shape * (1.0 - CELL_MARGIN))
-            inner = self._fns.update(s, inner.set(reference_position=jnp.mod(s + 0.5, 1.0)), box=cell.shape)
+            inner = self._fns.allocate(cell.fractional(position), extra_capacity=extra_capacity, box=cell.shape)
             return PeriodicList(inner, cell.shape)
         return self._fns.allocate(position, extra_capacity=extra_capacity)
 

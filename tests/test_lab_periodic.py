@@ -42,9 +42,13 @@ def test_oedometric_compression_keeps_the_lateral_strains_zero(consolidated):
 
 def test_simple_shear_holds_the_normal_stress(consolidated):
     system, lab, _ = consolidated
-    lab, ds = scenes.simple_shear(system, lab, 3e-5 / float(system.dt), 0.05, normal_stress=P0, record_every=200)
+    t0, rate = float(lab.sim.time), 3e-5 / float(system.dt)
+    lab, ds = scenes.simple_shear(system, lab, rate, 0.05, normal_stress=P0, record_every=200)
     sigma = ds.stress.values
     np.testing.assert_allclose(sigma[1:, 2, 2], P0, rtol=0.01)
-    assert float(ds.shear_strain[-1]) == pytest.approx(0.05, rel=0.05)
+    # the shear strain is the imposed rate times the time (the normal strain changes h_zz; gamma = h_xz / h_zz
+    # integrates gamma_dot exactly only at constant h_zz, so allow its small variation)
+    assert float(ds.shear_strain[-1]) == pytest.approx(rate * (float(ds.time[-1]) - t0), rel=0.02)
+    assert float(ds.shear_strain[-1]) >= 0.05
     assert np.mean(-sigma[-5:, 0, 2]) > 0.1 * P0  # shear stress mobilised (sign: compression-positive convention)
     np.testing.assert_allclose(ds.strain.values[:, :2], 0.0, atol=1e-14)

@@ -20,8 +20,9 @@ quasi-static (check the inertial number).
   stress; M_a = (1/V) sum_c k_n n_a^2 d_a^2 (the affine stiffness).
 * **Wall box** (:func:`jaxdem.box_walls`, closed): the upper wall of axis a
   moves with velocity D_a * extent_a along e_a, the lower one stays. The
-  measured stress is the boundary stress from the wall forces;
-  M_a = extent_a / A_a * sum_(contacts with the upper wall) k_n.
+  measured stress is the boundary stress from the wall forces (the mean of the
+  two walls); M_a = extent_a / (2 A_a) * sum_(contacts with the upper wall) k_n
+  (only the moving wall responds within a step).
 
 The usual tests as stages (3D; axis 2 = axial, compression positive):
 
@@ -139,7 +140,8 @@ def measure(state, idx: Array, particle, wall=None, wall_force=None) -> Measurem
         return Measurement(sigma_c, elastic, sigma_c, stiffness, contacts, unbalanced)
     walls = state.walls
     upper_k = jnp.sum(wall.normal_stiffness, axis=0)[1::2]  # (dim,) contacts with the upper walls
-    stiffness = box_extent(walls) / face_areas(walls) * upper_k
+    # only the moving (upper) wall's contacts respond within the step, and the stress is the mean of both walls
+    stiffness = 0.5 * box_extent(walls) / face_areas(walls) * upper_k
     sigma_b = jnp.diag(boundary_stress(walls, wall_force))
     elastic = boundary_stress(walls, -jnp.sum(elastic_force(wall), axis=0))
     return Measurement(sigma_b, elastic, sigma_c, stiffness, contacts, unbalanced)

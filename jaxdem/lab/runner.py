@@ -22,7 +22,6 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .. import neighbours as nl
 from ..errors import NEIGHBOUR_OVERFLOW, SimulationError
 from ..simulate import reallocate
 from .control import LabState, Stage, lab_step, start
@@ -100,7 +99,7 @@ def run_stage(
             else:  # the cell shrank past the grid's margin within the chunk: shorter chunks
                 if n == 1:
                     raise RuntimeError(
-                        f"the cell shrank by more than {nl.CELL_MARGIN:.0%} within one record ({record_every} steps); "
+                        f"the neighbour grid became too fine within one record ({record_every} steps); "
                         "lower record_every or the stage's max_rate"
                     )
                 per_chunk = max(1, n // 2)
