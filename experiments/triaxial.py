@@ -29,24 +29,27 @@ from jaxdem.lab import scenes  # noqa: E402
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
 
-#: material (soft-ish glass-bead analogue: E/p0 = 1000 keeps the time step affordable on a CPU)
-MATERIAL = {"young": 1e8, "poisson": 0.3, "density": 2650.0, "restitution": 0.5, "radius": 1e-3, "width": 0.2}
+#: material: E/p0 = 1e4 (with E/p0 = 1e3 the grains are so soft -- overlaps ~2 % of R -- that a dense
+#: 150-sphere specimen did not dilate; at 1e4 it peaks and dilates, as measured while writing this script)
+MATERIAL = {"poisson": 0.3, "density": 2650.0, "restitution": 0.5, "radius": 1e-3, "width": 0.2}
 SHEAR_FRICTION = 0.5
 PREPARATION = {"dense": 0.0, "loose": SHEAR_FRICTION}
 
 
-def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, record_every: int) -> dict:
+def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, record_every: int, young: float) -> dict:
     out = {}
     for name, prep_friction in PREPARATION.items():
         t0 = time.perf_counter()
-        system, lab = scenes.periodic_specimen(n=n, dim=3, seed=0, fraction=0.25, damping=0.2, friction=SHEAR_FRICTION, **MATERIAL)
+        print(f"{name}: consolidating", flush=True)
+        system, lab = scenes.periodic_specimen(n=n, dim=3, seed=0, fraction=0.25, damping=0.2, friction=SHEAR_FRICTION, young=young, **MATERIAL)
         lab, _ = scenes.consolidate(system, lab, pressure, friction=prep_friction, max_rate=2 * strain_per_step / float(system.dt),
                                     record_every=record_every, max_steps=400_000)
         t1 = time.perf_counter()
+        print(f"{name}: consolidated in {t1 - t0:.0f} s; shearing", flush=True)
         rate = strain_per_step / float(system.dt)
         lab, ds = scenes.drained_triaxial(system, lab, rate, axial_strain, confining=pressure, record_every=record_every)
         t2 = time.perf_counter()
-        ds.attrs.update(specimen=name, preparation_friction=prep_friction, shear_friction=SHEAR_FRICTION, n=n)
+        ds.attrs.update(specimen=name, preparation_friction=prep_friction, shear_friction=SHEAR_FRICTION, n=n, young=young)
         RESULTS.mkdir(parents=True, exist_ok=True)
         ds.to_netcdf(RESULTS / f"triaxial_{name}.nc", engine="h5netcdf")
         lateral = np.stack([ds.stress.values[:, i, i] for i in range(2)], 1)
@@ -96,8 +99,9 @@ def main() -> None:
     ap.add_argument("--pressure", type=float, default=1e5)
     ap.add_argument("--strain-per-step", type=float, default=1.5e-5)
     ap.add_argument("--record-every", type=int, default=500)
+    ap.add_argument("--young", type=float, default=1e9)
     args = ap.parse_args()
-    summary = run(args.n, args.strain, args.pressure, args.strain_per_step, args.record_every)
+    summary = run(args.n, args.strain, args.pressure, args.strain_per_step, args.record_every, args.young)
     summary["machine"] = f"{platform.node()} {platform.processor() or platform.machine()}, jax {jax.__version__}, float64, CPU"
     summary["date"] = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
     summary["args"] = vars(args)
