@@ -10,6 +10,7 @@ nav:
       - Scene configs: configs.md
       - Running, results files and restart: running.md
       - Examples: examples.md
+      - "Virtual laboratory: periodic cells, servo, triaxial": lab.md
       - "Specimens: measured": specimens.md
       - "Analysis gallery (stress, strain, fabric, plots)": gallery.md
   - Physics and design:
