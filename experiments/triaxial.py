@@ -22,9 +22,9 @@ import jax
 
 jax.config.update("jax_enable_x64", True)
 
-import numpy as np  # noqa: E402
+import numpy as np
 
-from jaxdem.lab import scenes  # noqa: E402
+from jaxdem.lab import scenes
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
@@ -65,7 +65,7 @@ def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, re
             "mean_unbalanced_force_ratio": float(ds.unbalanced_force_ratio[1:].mean()),
             "consolidation_s": t1 - t0,
             "shear_s": t2 - t1,
-            "shear_steps": int(round(float(ds.time[-1] - ds.time[0]) / float(system.dt))),
+            "shear_steps": len(ds.time) * record_every,
             "dt": float(system.dt),
         }
         print(name, out[name], flush=True)

@@ -16,7 +16,7 @@ def consolidated():
 
 
 def test_love_weber_equals_boundary_stress_in_equilibrium(consolidated):
-    _, lab, rec = consolidated
+    rec = consolidated[2]
     assert rec["unbalanced"][-1] < 0.005
     boundary = np.diagonal(rec["stress"][-1])
     love_weber = rec["contact_stress"][-1]

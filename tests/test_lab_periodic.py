@@ -52,3 +52,15 @@ def test_simple_shear_holds_the_normal_stress(consolidated):
     assert float(ds.shear_strain[-1]) >= 0.05
     assert np.mean(-sigma[-5:, 0, 2]) > 0.1 * P0  # shear stress mobilised (sign: compression-positive convention)
     np.testing.assert_allclose(ds.strain.values[:, :2], 0.0, atol=1e-14)
+
+
+def test_two_dimensional_biaxial_test_in_a_periodic_cell():
+    """2D (spheres moving in the plane; stress per unit length, N/m): consolidation, then a drained
+    biaxial test with the lateral stress held by the servo."""
+    p0 = 200.0
+    system, lab = scenes.periodic_specimen(n=60, dim=2, seed=3, fraction=0.4, young=1e9, friction=0.5)
+    lab, _ = scenes.consolidate(system, lab, p0, max_rate=2e-5 / float(system.dt), record_every=200, max_steps=60_000)
+    lab, ds = scenes.drained_triaxial(system, lab, 2e-5 / float(system.dt), 0.01, confining=p0, record_every=250)
+    np.testing.assert_allclose(ds.stress.values[1:, 0, 0], p0, rtol=0.01)
+    assert float(ds.q[-1]) > 0.2 * p0 and float(ds.axial_strain[-1]) == pytest.approx(0.01, rel=0.05)
+    assert ds.sizes["i"] == 2 and np.isfinite(ds.void_ratio.values).all()
