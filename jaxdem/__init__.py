@@ -2,8 +2,10 @@
 
 __version__ = "0.1.0"
 
+from .cell import Cell as Cell
 from .contact import ContactModel as ContactModel, Hertz as Hertz, LinearCoulomb as LinearCoulomb
 from .contact import LinearSpringDashpot as LinearSpringDashpot, Mindlin as Mindlin
+from .damping import LocalDamping as LocalDamping, ViscousDamping as ViscousDamping
 from .energy import energies as energies
 from .errors import SimulationError as SimulationError
 from .materials import Materials as Materials
