@@ -5,7 +5,7 @@
 * :mod:`~jaxdem.lab.runner`      host-side stage runner (chunks, reallocation, stop criteria)
 * :mod:`~jaxdem.lab.quasistatic` unbalanced-force ratio, inertial number, density scaling
 * :mod:`~jaxdem.lab.packing`     random periodic packings and their preparation
-* :mod:`~jaxdem.lab.tests`       ready-made tests (isotropic, triaxial, oedometric, constant volume,
+* :mod:`~jaxdem.lab.scenes`      ready-made tests (isotropic, triaxial, oedometric, constant volume,
                                  simple shear; wall-box triaxial) returning xarray Datasets
 * :mod:`~jaxdem.lab.results`     records -> xarray Dataset (stress path, strains, void ratio, coordination)
 """

@@ -32,7 +32,7 @@ The usual tests as stages (3D; axis 2 = axial, compression positive):
     constant volume (undrained)       axial -rate, lateral +rate/2 each (tr L = 0: det h exact)
     simple shear, constant normal     L[0, 2] = gamma_dot, sigma_zz servo, lateral strain 0
 
-(see :mod:`jaxdem.lab.tests` for ready-made ones).
+(see :mod:`jaxdem.lab.scenes` for ready-made ones).
 """
 
 from __future__ import annotations
