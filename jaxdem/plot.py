@@ -236,13 +236,7 @@ def stress_strain(strain, curves: dict, volumetric=None, path=None, ax=None, xla
     """Curves (name -> values over the frames) against ``strain``; optional volumetric strain on a second axis."""
     fig, ax, own = _start(ax, figsize=(6.0, 4.8))
     e = np.asarray(strain)
-    for k, (name, values) in enumerate(curves.items()):
-        ax.plot(e, np.asarray(values), label=name, color=f"C{k}")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel(ylabel)
-    ax.grid(alpha=0.3)
-    ax.set_title(title)
-    handles, names = ax.get_legend_handles_labels()
+    handles, names = _curves(ax, e, curves, xlabel, ylabel, title)
     if volumetric is not None:
         twin = ax.twinx()
         (line,) = twin.plot(e, np.asarray(volumetric), color="k", linestyle="--", label="volumetric strain (best fit)")
@@ -270,6 +264,17 @@ def stress_path(p, q, path=None, ax=None, label: str = "", extra: dict | None = 
     return _finish(fig, ax, own, path)
 
 
+def _curves(ax, x, curves: dict, xlabel: str, ylabel: str, title: str):
+    """Named curves against ``x`` on ``ax``; returns the legend handles and names."""
+    for k, (name, values) in enumerate(curves.items()):
+        ax.plot(x, np.asarray(values), label=name, color=f"C{k}")
+    ax.set_xlabel(xlabel)
+    ax.set_ylabel(ylabel)
+    ax.grid(alpha=0.3)
+    ax.set_title(title)
+    return ax.get_legend_handles_labels()
+
+
 def _legend_below(ax, handles, names):
     ax.legend(handles, names, fontsize=8, loc="upper center", bbox_to_anchor=(0.5, -0.16), ncol=3, frameon=False)
 
@@ -279,13 +284,7 @@ def fabric_evolution(strain, anisotropies: dict, coordination: dict | None = Non
     """Fabric anisotropies (name -> values) against strain; coordination numbers on a second axis."""
     fig, ax, own = _start(ax, figsize=(6.0, 4.8))
     e = np.asarray(strain)
-    for k, (name, values) in enumerate(anisotropies.items()):
-        ax.plot(e, np.asarray(values), label=name, color=f"C{k}")
-    ax.set_xlabel(xlabel)
-    ax.set_ylabel("anisotropy [-]")
-    ax.grid(alpha=0.3)
-    ax.set_title(title)
-    handles, names = ax.get_legend_handles_labels()
+    handles, names = _curves(ax, e, anisotropies, xlabel, "anisotropy [-]", title)
     if coordination:
         twin = ax.twinx()
         for k, (name, values) in enumerate(coordination.items()):

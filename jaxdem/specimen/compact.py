@@ -63,8 +63,9 @@ def _size_exponent(state) -> int:
 
 def solid_volume(state) -> float:
     """Volume (spheres, also in a 2D plane) or area (2D disks) of the particles."""
-    r = np.asarray(state.radius, float)
-    return float(np.sum(np.pi * r**2) if _size_exponent(state) == 2 else np.sum(4.0 / 3.0 * np.pi * r**3))
+    from .generate import solid_volume as volume
+
+    return volume(state.radius, _size_exponent(state))
 
 
 def _scaled(state, factor: float):
@@ -324,6 +325,7 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
     from ..simulate import System
     from ..state import State, box_walls
     from .generate import Box, random_packing
+    from .generate import solid_volume as sphere_volume
 
     width = np.atleast_1d(np.asarray(width, float))
     dim = width.size + 1
@@ -344,12 +346,12 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
         bottom = 0.0 if i == 0 else tops[i - 1]
         need = (1 - targets[i]) * area * (tops[i] - bottom)
         new = np.zeros(0)
-        while _ball_volume(new, dim) < need:  # draw sizes until the layer's solid volume is reached
+        while sphere_volume(new, 3) < need:  # draw sizes until the layer's solid volume is reached
             k_size, sub = jax.random.split(k_size)
             new = np.concatenate([new, size.sample(sub, 64)])
-        new = new[: int(np.searchsorted(np.cumsum(_ball_volume(new, dim, total=False)), need)) + 1]
+        new = new[: int(np.searchsorted(np.cumsum(4.0 / 3.0 * np.pi * new**3), need)) + 1]
         start = (pos[:, -1] + rad).max() if len(rad) else 0.0
-        loose = _ball_volume(new, dim) / (0.25 * area)  # RSA region at a solid fraction of 0.25
+        loose = sphere_volume(new, 3) / (0.25 * area)  # RSA region at a solid fraction of 0.25
         region = Box(tuple([0.0] * (dim - 1) + [start]), tuple(list(width) + [start + loose]))
         placed = random_packing(k_pos, new, region)
         pos, rad = np.concatenate([pos, placed]), np.concatenate([rad, new])
@@ -372,7 +374,3 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
     edges = np.concatenate([[0.0], tops])
     return Layered(sim, tops, targets, slab_porosity(sim.state, edges, area=area))
 
-
-def _ball_volume(radii, dim: int, total: bool = True):
-    v = 4.0 / 3.0 * np.pi * np.asarray(radii, float) ** 3
-    return float(v.sum()) if total else v

@@ -195,18 +195,19 @@ def random_packing(key, radii, region: Box | Cylinder, attempts: int = 2000, tol
                 pos[i], placed[i] = x, True
                 grid.add(i, x)
         if not placed[i]:
-            solid = _solid(radii[placed], dim) / region.volume
+            solid = solid_volume(radii[placed], dim) / region.volume
             raise GenerationError(f"random_packing placed {count} of {len(radii)} particles (solid fraction {solid:.3f}) and "
                                   f"found no room for radius {r:g} m in {attempts} attempts; use a larger region, fewer "
                                   "particles, or generate loose and compact (radius expansion)")
     return pos
 
 
-def _solid(radii, dim: int) -> float:
+def solid_volume(radii, dim: int) -> float:
+    """Total volume of spheres (``dim`` = 3) or area of disks (``dim`` = 2) [m^dim]."""
     radii = np.asarray(radii, float)
     return float(np.sum(4 / 3 * np.pi * radii**3) if dim == 3 else np.sum(np.pi * radii**2))
 
 
 def solid_fraction(radii, region) -> float:
     """Solid volume (area in 2D) of the particles over the region's volume (area)."""
-    return _solid(radii, region.dim) / region.volume
+    return solid_volume(radii, region.dim) / region.volume
