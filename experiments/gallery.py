@@ -239,9 +239,15 @@ def settled_pile():
     sim, traj = jd.run(system, sim, 30_000, record_every=30_000, record=("position", "contacts"))
     f = da.frames(traj, sim.state)
     ps = da.particle_stress(f).isel(time=-1)
-    return plot.particles(f.position[-1], f.radius, color=ps.p.values, axis=1, label="particle mean stress p [Pa]",
-                          path=PICTURES / "section_3d_particle_stress.png",
-                          title="3D: section y = mid-width of a settled pile (432 spheres)")
+    section = plot.particles(f.position[-1], f.radius, color=ps.p.values, axis=1, label="particle mean stress p [Pa]",
+                             path=PICTURES / "section_3d_particle_stress.png",
+                             title="3D: section y = mid-width of a settled pile (432 spheres)")
+    ros = da.rose_3d(f, azimuth_bins=16, polar_bins=6)
+    rose = plot.rose_3d(ros, path=PICTURES / "rose_3d.png", labels=["settled pile"],
+                        title="3D contact orientations of the settled pile (gravity along -z)")
+    print(json.dumps({"rose_3d_a": float(ros.a.isel(time=-1)), "a_zz": float(ros.anisotropy.isel(time=-1).values[2, 2]),
+                      "contacts": int(ros.contacts.isel(time=-1))}))
+    return section, rose
 
 
 def main(argv=None):

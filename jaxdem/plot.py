@@ -12,6 +12,7 @@ as their circles of intersection in the two other coordinates.
 * :func:`force_network` contact-force chains, line width proportional to the
   normal force, strong network (f_n > mean) dark, weak network light;
 * :func:`rose` rose diagram of contact orientations with the Rothenburg-Bathurst fit;
+  :func:`rose_3d` its 3D counterpart (equal-area hemisphere map and meridian section);
 * :func:`stress_strain`, :func:`stress_path`, :func:`fabric_evolution` curves;
 * :func:`strain_map` Delaunay strain field, :func:`field_map` gridded field
   (e.g. local porosity), :func:`force_distribution`.
@@ -213,7 +214,10 @@ def force_network(frames, t: int = -1, path=None, ax=None, title: str = "", max_
 
 def rose(rose_ds, path=None, ax=None, labels=None, title: str = "contact orientations"):
     """Rose diagram(s) from :func:`jaxdem.analysis.rose`: bars of the density, the fitted
-    E(theta) = (1/2 pi)[1 + a cos 2(theta - theta_a)] as a line; one colour per frame."""
+    E(theta) = (1/2 pi)[1 + a cos 2(theta - theta_a)] as a line; one colour per frame.
+    A 3D rose (:func:`jaxdem.analysis.rose_3d`) is drawn by :func:`rose_3d`."""
+    if "polar" in rose_ds.dims:
+        return rose_3d(rose_ds, path=path, labels=labels, title=title)
     fig, ax, own = _start(ax, figsize=(5.5, 5.5), polar=True)
     ds = rose_ds if "time" in rose_ds.dims else rose_ds.expand_dims("time")
     theta = ds["angle"].values
@@ -229,6 +233,51 @@ def rose(rose_ds, path=None, ax=None, labels=None, title: str = "contact orienta
     ax.set_title(title)
     ax.legend(loc="lower center", bbox_to_anchor=(0.5, -0.28), fontsize=8)
     return _finish(fig, ax, own, path)
+
+
+def rose_3d(rose_ds, path=None, labels=None, title: str = "contact orientations (3D)", frame: int = -1):
+    """The 3D rose from :func:`jaxdem.analysis.rose_3d`, in two panels.
+
+    Left: E(n) of one frame (``frame``) on the upper hemisphere in Lambert's
+    azimuthal equal-area projection about +z (radius sqrt(2) sin(theta/2), so
+    equal areas on the sphere stay equal on the page; the rim is the x-y
+    plane), with the fitted (1/4 pi)[1 + a_ij n_i n_j] as contours. Right: the
+    meridian section -- E averaged over the azimuth against the polar angle
+    from z, mirrored into a full rose -- with its fit, one colour per frame.
+    """
+    plt = _pyplot()
+    fig = plt.figure(figsize=(10.5, 5.2), dpi=120)
+    left = fig.add_subplot(1, 2, 1, projection="polar")
+    right = fig.add_subplot(1, 2, 2, projection="polar")
+    ds = rose_ds if "time" in rose_ds.dims else rose_ds.expand_dims("time")
+    one = ds.isel(time=frame)
+    polar, azimuth = ds["polar"].values, ds["azimuth"].values
+    n_p, n_a = len(polar), len(azimuth)
+    r_edges = np.sqrt(2.0) * np.sin(0.5 * np.arccos(1.0 - np.arange(n_p + 1) / n_p))  # equal-area band edges
+    a_edges = np.linspace(0.0, 2 * np.pi, n_a + 1)
+    mesh = left.pcolormesh(a_edges, r_edges, one["density"].values * 4 * np.pi, cmap="viridis", shading="flat")
+    r_c = np.sqrt(2.0) * np.sin(0.5 * polar)
+    contours = left.contour(azimuth, r_c, one["fit"].values * 4 * np.pi, colors="w", linewidths=0.8)
+    left.clabel(contours, fontsize=6, fmt="%.2f")
+    left.set_yticklabels([])
+    left.set_title(f"4 pi E(n), upper hemisphere (equal-area, +z at centre); a = {float(one['a']):.3f}", fontsize=9)
+    fig.colorbar(mesh, ax=left, shrink=0.7, label="4 pi E(n)  (1 = isotropic)")
+    angle = np.concatenate([polar, np.pi - polar[::-1], np.pi + polar, 2 * np.pi - polar[::-1]])
+    fine = np.linspace(0.0, 2 * np.pi, 361)
+    for k in range(ds.sizes["time"]):
+        f_k = ds.isel(time=k)
+        name = labels[k] if labels is not None else f"t = {float(f_k['time']):.3g} s"
+        m = 4 * np.pi * f_k["meridian_density"].values
+        a = f_k["anisotropy"].values
+        # azimuthal mean of 1 + a_ij n_i n_j: 1 + a_zz cos^2 + (a_xx + a_yy)/2 sin^2 (cross terms average out)
+        fit = 1 + a[2, 2] * np.cos(fine) ** 2 + 0.5 * (a[0, 0] + a[1, 1]) * np.sin(fine) ** 2
+        right.plot(angle, np.concatenate([m, m[::-1], m, m[::-1]]), "o", markersize=3, color=f"C{k}")
+        right.plot(fine, fit, color=f"C{k}", linewidth=1.5, label=f"{name}: a = {float(f_k['a']):.3f}")
+    right.set_theta_zero_location("N")
+    right.set_title("meridian section: 4 pi E against the angle from z (points), fit (lines)", fontsize=9)
+    right.legend(loc="lower center", bbox_to_anchor=(0.5, -0.28), fontsize=8)
+    fig.suptitle(title)
+    return _finish(fig, right, True, path)
 
 
 def stress_strain(strain, curves: dict, volumetric=None, path=None, ax=None, xlabel: str = "axial strain [-]",

@@ -7,6 +7,7 @@ from helpers import random_cluster
 
 import jaxdem as jd
 import jaxdem.analysis as da
+from jaxdem import plot
 from jaxdem.analysis.frames import slots
 from jaxdem.analysis.packing import clipped_volume, disk_in_rectangle, sphere_in_box
 
@@ -158,6 +159,32 @@ def test_3d_fabric_anisotropy_recovers_a_known_distribution():
     np.testing.assert_allclose(float(fab.a), np.sqrt(1.5 * np.sum(a_ij * a_ij)), atol=0.03)
 
 
+def test_3d_rose_density_follows_a_known_axisymmetric_distribution(tmp_path):
+    rng = np.random.default_rng(5)
+    a_zz = 0.8  # E(n) = (1/4 pi)[1 + a_ij n_i n_j], a = diag(-a_zz/2, -a_zz/2, a_zz): more contacts along z
+    a_ij = np.diag([-0.5 * a_zz, -0.5 * a_zz, a_zz])
+    m = 100_000
+    normals = _sample(lambda n: 1 + np.einsum("ci,ij,cj->c", n, a_ij, n), 3, m, rng, 1 + a_zz)
+    ros = da.rose(pair_frames(normals), bins=24, polar_bins=8)  # 3D frames -> rose_3d
+    assert ros.density.dims == ("polar", "azimuth")
+    cell = 2 * np.pi / (8 * 24)
+    np.testing.assert_allclose(float(ros.density.sum()) * cell, 0.5, rtol=1e-12)  # the hemisphere holds half of E
+    np.testing.assert_allclose(ros.anisotropy.values, a_ij, atol=0.03)
+    # each cell's density follows the fit within its counting noise (contacts per cell ~ m Omega E)
+    noise = np.sqrt(ros.fit.values / (2 * m * cell))
+    assert np.all(np.abs(ros.density.values - ros.fit.values) < 5 * noise)
+    # the meridian section is the closed form (1/4 pi)[1 + a_zz (3 cos^2 - 1)/2] of the fitted a_zz
+    fitted = float(ros.anisotropy.values[2, 2])
+    closed = (1 + fitted * (3 * np.cos(ros.polar.values) ** 2 - 1) / 2) / (4 * np.pi)
+    np.testing.assert_allclose(ros.meridian_fit.values, closed, atol=0.01 / (4 * np.pi))
+    np.testing.assert_allclose(ros.meridian_density.values, closed, atol=0.03 / (4 * np.pi))
+    # isotropic normals: E = 1/(4 pi) everywhere within noise
+    iso = da.rose_3d(pair_frames(_sample(lambda n: np.ones(len(n)), 3, m, rng, 1.0)), azimuth_bins=24, polar_bins=8)
+    assert np.all(np.abs(iso.density.values * 4 * np.pi - 1) < 5 * np.sqrt(4 * np.pi / (2 * m * cell)))
+    assert float(iso.a) < 0.03
+    assert plot.rose(ros, tmp_path / "rose3d.png").stat().st_size > 10_000
+
+
 def test_porosity_of_lattices_whole_and_by_cell():
     n = 4
     # square lattice of touching disks filling a box exactly: n = 1 - pi/4, also in cells cut through the centres
@@ -244,8 +271,12 @@ def test_bad_inputs_are_refused_with_the_parameter_named():
         da.stress(f)
     with pytest.raises(ValueError, match="region"):
         da.porosity(f, region=(np.ones(2), np.zeros(2)))
-    with pytest.raises(ValueError, match="2D"):
-        da.rose(da.frames(lattice_state(3, 2)))
+    with pytest.raises(ValueError, match="polar_bins is a 3D option"):
+        da.rose(da.frames(lattice_state(2, 3)), polar_bins=4)
+    with pytest.raises(ValueError, match="polar_bins must be a positive integer"):
+        da.rose(da.frames(lattice_state(3, 2)), polar_bins=0)
+    with pytest.raises(ValueError, match="needs 3D"):
+        da.rose_3d(da.frames(lattice_state(2, 3)))
     with pytest.raises(TypeError, match="cannot read"):
         da.frames(42)
 

@@ -23,6 +23,7 @@ from .fabric import fabric as fabric
 from .fabric import fabric_tensor as fabric_tensor
 from .fabric import fourier_2d as fourier_2d
 from .fabric import rose as rose
+from .fabric import rose_3d as rose_3d
 from .frames import Frames as Frames
 from .frames import frames as frames
 from .network import contact_graph as contact_graph

@@ -162,7 +162,21 @@ def orientations(f, network: str = "all"):
     return theta, mask, fn, ft
 
 
-def rose(data, bins: int = 36, network: str = "all"):
+def rose(data, bins: int = 36, network: str = "all", polar_bins: int | None = None):
+    """Rose diagram of contact orientations with its second-order fit (§10.5).
+
+    2D: the Rothenburg-Bathurst rose below. 3D: :func:`rose_3d` (``bins``
+    azimuthal and ``polar_bins`` polar bins, default ``bins // 4``).
+    """
+    f = as_frames(data)
+    if f.dim == 3:
+        return rose_3d(f, azimuth_bins=bins, polar_bins=max(bins // 4, 1) if polar_bins is None else polar_bins, network=network)
+    if polar_bins is not None:
+        raise ValueError("polar_bins is a 3D option; a 2D rose has one angle (bins)")
+    return _rose_2d(f, bins, network)
+
+
+def _rose_2d(f, bins: int, network: str):
     """Rose diagram of 2D contact orientations with the Rothenburg-Bathurst fit (§10.5).
 
     Each contact contributes both n and -n, so the density is pi-periodic and
@@ -173,7 +187,6 @@ def rose(data, bins: int = 36, network: str = "all"):
       E(theta) of the fit, ``a``, ``theta_a``; with forces ``f0`` [N], ``a_n``,
       ``theta_n``, ``a_t``, ``theta_t`` and ``mean_normal_force`` (time, angle) per bin [N].
     """
-    f = as_frames(data)
     theta, mask, fn, ft = orientations(f, network)
     edges = np.linspace(0.0, 2 * np.pi, bins + 1)
     centres = 0.5 * (edges[1:] + edges[:-1])
@@ -201,4 +214,73 @@ def rose(data, bins: int = 36, network: str = "all"):
     ds = f.dataset(variables, attrs={"measure": f"contact orientations ({network} contacts)"})
     ds = ds.assign_coords(angle=centres)
     ds["angle"].attrs["units"] = "rad"
+    return ds
+
+
+def rose_3d(data, azimuth_bins: int = 36, polar_bins: int = 9, network: str = "all"):
+    """3D counterpart of the rose diagram: the orientation density E(n) on the sphere (§10.5).
+
+    Each contact contributes n and -n, so E(n) = E(-n) and the density is
+    binned on the upper hemisphere (n_z >= 0) in equal-solid-angle cells:
+    ``polar_bins`` bands uniform in cos(polar angle) from the z axis (the
+    axial direction of the lab tests) times ``azimuth_bins`` sectors; each cell
+    subtends 2 pi / (polar_bins azimuth_bins) sr, and
+
+        E(cell) = (contacts in the cell) / (2 N_c Omega_cell)      [1/sr],
+
+    normalised so that E integrates to 1 over the whole sphere (isotropic:
+    E = 1/(4 pi)). The fit is the second-order density of Ouadfel &
+    Rothenburg (2001), E(n) = (1/4 pi) [1 + a_ij n_i n_j], with a_ij from the
+    fabric tensor (:func:`anisotropy`), evaluated at the cell centres.
+    ``meridian_density`` averages E over the azimuth: the density against the
+    polar angle from z, the section an axisymmetric (triaxial) fabric is read
+    from, E(theta) = (1/4 pi)[1 + a_zz (3 cos^2 theta - 1)/2] for a_ij
+    axisymmetric about z.
+
+    Returns:
+      Dataset: ``density`` and ``fit`` (time, polar, azimuth) [1/sr] on cell
+      centres (``polar`` = polar angle from +z [rad], ``azimuth`` [rad]);
+      ``meridian_density``, ``meridian_fit`` (time, polar) [1/sr]; ``a`` and
+      ``anisotropy`` a_ij (time, i, j); ``contacts``.
+    """
+    f = as_frames(data)
+    if f.dim != 3:
+        raise ValueError(f"rose_3d needs 3D frames, got dim = {f.dim}; use rose() in 2D")
+    for name, value in (("azimuth_bins", azimuth_bins), ("polar_bins", polar_bins)):
+        if int(value) != value or value < 1:
+            raise ValueError(f"{name} must be a positive integer, got {value!r}")
+    mask = _flat(f, network_mask(f, network))
+    n = _flat(f, f.normal)
+    n = np.where((n[..., 2:3] < 0), -n, n)  # fold onto the upper hemisphere: E(n) = E(-n)
+    cos_polar = np.clip(n[..., 2], 0.0, 1.0)
+    azimuth = np.mod(np.arctan2(n[..., 1], n[..., 0]), 2 * np.pi)
+    band = np.clip(((1.0 - cos_polar) * polar_bins).astype(int), 0, polar_bins - 1)  # band 0 around +z
+    sector = np.clip((azimuth / (2 * np.pi) * azimuth_bins).astype(int), 0, azimuth_bins - 1)
+    frame = np.broadcast_to(np.arange(f.frames)[:, None], band.shape)
+    hist = np.zeros((f.frames, polar_bins, azimuth_bins))
+    np.add.at(hist, (frame[mask], band[mask], sector[mask]), 1.0)
+    count = np.maximum(mask.sum(axis=1), 1)
+    cell = 2 * np.pi / (polar_bins * azimuth_bins)
+    density = hist / (2 * count[:, None, None] * cell)
+    cos_c = 1.0 - (np.arange(polar_bins) + 0.5) / polar_bins  # centre of each band in cos(polar)
+    polar = np.arccos(cos_c)
+    az = (np.arange(azimuth_bins) + 0.5) * 2 * np.pi / azimuth_bins
+    sin_c = np.sqrt(1 - cos_c**2)
+    centres = np.stack([sin_c[:, None] * np.cos(az)[None], sin_c[:, None] * np.sin(az)[None],
+                        np.broadcast_to(cos_c[:, None], (polar_bins, azimuth_bins))], axis=-1)
+    a_ij = anisotropy(fabric_tensor(n, mask))["tensor"]
+    fit = (1 + np.einsum("pai,tij,paj->tpa", centres, a_ij, centres)) / (4 * np.pi)
+    variables = {
+        "density": (("time", "polar", "azimuth"), density, "1/sr"),
+        "fit": (("time", "polar", "azimuth"), fit, "1/sr"),
+        "meridian_density": (("time", "polar"), density.mean(axis=2), "1/sr"),
+        "meridian_fit": (("time", "polar"), fit.mean(axis=2), "1/sr"),
+        "anisotropy": (("time", "i", "j"), a_ij, "1"),
+        "a": (("time",), np.sqrt(1.5 * np.sum(a_ij * a_ij, axis=(-2, -1))), "1"),
+        "contacts": (("time",), mask.sum(axis=1), None),
+    }
+    ds = f.dataset(variables, attrs={"measure": f"3D contact orientations ({network} contacts)"})
+    ds = ds.assign_coords(polar=polar, azimuth=az)
+    ds["polar"].attrs["units"] = "rad"
+    ds["azimuth"].attrs["units"] = "rad"
     return ds
