@@ -188,6 +188,16 @@ def test_slab_porosity_splits_each_sphere_exactly():
     np.testing.assert_allclose(1 - phi, [v1 / 2, v1 / 2, v2], rtol=1e-12)  # the first sphere is cut at its equator
 
 
+def test_slab_porosity_splits_each_disk_exactly_in_2d():
+    mats = jd.Materials.create(1e7, 0.3, 2500.0)
+    r = 0.5
+    state = jd.State.create([[0.5, 1.0], [0.5, 2.0 + r / 2]], [r, r], mats)
+    phi = compact.slab_porosity(state, [0.0, 1.0, 2.0, 3.0], area=1.0)  # area = slab width in 2D
+    half, disk = np.pi * r**2 / 2, np.pi * r**2
+    segment = r**2 * np.arccos(0.5) - (r / 2) * np.sqrt(r**2 - r**2 / 4)  # the second disk's cap below y = 2
+    np.testing.assert_allclose(1 - phi, [half, half + segment, disk - segment], rtol=1e-12)
+
+
 def test_layered_compaction_builds_the_layers_to_their_targets():
     mats = jd.Materials.create(1e7, 0.3, 2500.0, friction=0.3, restitution=0.3)
     res = compact.layered_compaction(jax.random.key(0), Uniform(0.8e-3, 1.2e-3), mats, jd.ContactModel(jd.Hertz(), jd.Mindlin()),

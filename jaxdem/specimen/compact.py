@@ -283,15 +283,20 @@ class Layered:
 
 
 def slab_porosity(state, edges, axis: int = -1, area: float = 1.0) -> np.ndarray:
-    """Porosity of the slabs between consecutive ``edges`` along ``axis``; each sphere's volume
-    is split exactly between the slabs it crosses (spherical-cap formula)."""
+    """Porosity of the slabs between consecutive ``edges`` along ``axis``; each particle is split
+    exactly between the slabs it crosses (spherical caps in 3D, circular segments of disks in 2D).
+
+    ``area`` is the slab's cross-section: an area in 3D, a width in 2D."""
     x = np.asarray(state.position)[:, axis]
     r = np.asarray(state.radius)
+    dim = np.asarray(state.position).shape[1]
     edges = np.asarray(edges, float)
 
-    def below(h):  # volume of each sphere below the plane at height h: cap volume pi a^2 (3r - a) / 3
+    def below(h):  # the part of each particle below the plane (line) at height h
         a = np.clip(h - (x - r), 0.0, 2 * r)
-        return np.pi * a**2 * (3 * r - a) / 3.0
+        if dim == 2:  # circular segment of height a: r^2 acos((r - a)/r) - (r - a) sqrt(2 r a - a^2)
+            return r**2 * np.arccos(np.clip((r - a) / r, -1.0, 1.0)) - (r - a) * np.sqrt(np.maximum(2 * r * a - a**2, 0.0))
+        return np.pi * a**2 * (3 * r - a) / 3.0  # spherical cap
 
     solid = np.array([np.sum(below(hi) - below(lo)) for lo, hi in zip(edges[:-1], edges[1:])])
     return 1.0 - solid / (area * np.diff(edges))
@@ -316,7 +321,8 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
       key: ``jax.random`` key (sizes and positions).
       size: a size distribution from :mod:`jaxdem.specimen.psd`.
       materials: the compaction materials; model: the contact model.
-      width: (dim - 1,) horizontal extent of the box [m] (its lower corner is the origin).
+      width: (dim - 1,) horizontal extent of the box [m] (its lower corner is the origin):
+        two numbers for spheres in 3D, one for disks in 2D (porosity = area fraction).
       height: final height H [m]; layers: L; porosity: the target n_p.
       under_compaction: U (Jiang et al. 2003 use about 0.1-0.2 in 2D).
     References:
@@ -346,12 +352,13 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
         bottom = 0.0 if i == 0 else tops[i - 1]
         need = (1 - targets[i]) * area * (tops[i] - bottom)
         new = np.zeros(0)
-        while sphere_volume(new, 3) < need:  # draw sizes until the layer's solid volume is reached
+        while sphere_volume(new, dim) < need:  # draw sizes until the layer's solid volume (area) is reached
             k_size, sub = jax.random.split(k_size)
             new = np.concatenate([new, size.sample(sub, 64)])
-        new = new[: int(np.searchsorted(np.cumsum(4.0 / 3.0 * np.pi * new**3), need)) + 1]
+        each = np.array([sphere_volume(r, dim) for r in new])
+        new = new[: int(np.searchsorted(np.cumsum(each), need)) + 1]
         start = (pos[:, -1] + rad).max() if len(rad) else 0.0
-        loose = sphere_volume(new, 3) / (0.25 * area)  # RSA region at a solid fraction of 0.25
+        loose = sphere_volume(new, dim) / (0.25 * area)  # RSA region at a solid fraction of 0.25
         region = Box(tuple([0.0] * (dim - 1) + [start]), tuple(list(width) + [start + loose]))
         placed = random_packing(k_pos, new, region)
         pos, rad = np.concatenate([pos, placed]), np.concatenate([rad, new])
