@@ -233,3 +233,43 @@ def test_quality_report_of_a_compacted_specimen():
     n = d[touching] / np.linalg.norm(d[touching], axis=1)[:, None]
     dev = n.T @ n / len(n) - np.eye(3) / 3
     np.testing.assert_allclose(float(q.fabric_anisotropy), np.sqrt(1.5 * np.sum((7.5 * dev) ** 2)), rtol=1e-9)
+
+
+def _periodic_specimen(seed, n=120, fraction=0.3):
+    radii = np.asarray(LogNormal(1e-3, 0.2).sample(jax.random.key(seed), n))
+    side = (gen.solid_volume(radii, 3) / fraction) ** (1 / 3)
+    pos = gen.random_packing(jax.random.key(seed + 1), radii, gen.Box((0.0,) * 3, (side,) * 3, periodic=True))
+    mats = jd.Materials.create(1e9, 0.3, 2650.0, friction=0.5, restitution=0.5)
+    state = jd.State.create(pos, radii, mats, cell=jd.Cell.create([side] * 3))
+    dt = 0.15 * float(jd.rayleigh_step(float(radii.min()), 2650.0, 1e9, 0.3))
+    return jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(dt)), state
+
+
+@pytest.fixture(scope="module")
+def periodic_pair():
+    """The same random gas compacted to 100 kPa in its periodic cell, frictionless (dense) and with mu = 0.5 (loose)."""
+    system, state = _periodic_specimen(3, n=60)  # measured: e = 0.51 (mu = 0) and 0.70 (mu = 0.5)
+    return {mu: compact.compact_periodic(system, state, 1e5, friction=mu, strain_per_step=5e-5) for mu in (0.0, 0.5)}
+
+
+def test_periodic_compaction_reaches_the_target_stress_dense_and_loose(periodic_pair):
+    for mu, res in periodic_pair.items():
+        sigma = np.diagonal(res.stress)
+        np.testing.assert_allclose(sigma, 1e5, rtol=0.02, err_msg=f"mu = {mu}")  # every normal stress within 2 %
+        assert res.unbalanced_force_ratio < 0.01
+        assert res.coordination > 3.0
+        cell = np.asarray(res.sim.state.cell.shape)
+        np.testing.assert_allclose(cell - np.diag(np.diagonal(cell)), 0.0, atol=1e-15)  # an isotropic servo keeps the cell a box
+    dense, loose = periodic_pair[0.0], periodic_pair[0.5]
+    assert dense.void_ratio < loose.void_ratio - 0.03, (dense.void_ratio, loose.void_ratio)
+    assert dense.coordination > loose.coordination
+
+
+def test_periodic_compaction_refuses_bad_input():
+    system, state = _periodic_specimen(4, n=20)
+    with pytest.raises(ValueError, match="needs a periodic State.cell"):
+        compact.compact_periodic(system, state.replace(cell=None), 1e5)
+    with pytest.raises(ValueError, match="stress must be a finite target mean stress > 0 Pa"):
+        compact.compact_periodic(system, state, -1.0)
+    with pytest.raises(ValueError, match="strain_per_step must be in"):
+        compact.compact_periodic(system, state, 1e5, strain_per_step=0.5)

@@ -2,7 +2,7 @@
 
 - :mod:`~jaxdem.specimen.psd`: monodisperse, uniform, lognormal and grading-curve size distributions, by number or mass;
 - :mod:`~jaxdem.specimen.generate`: random sequential addition without overlap in a box (optionally periodic) or a cylinder;
-- :mod:`~jaxdem.specimen.compact`: radius expansion to a target porosity or stress, gravitational deposition;
+- :mod:`~jaxdem.specimen.compact`: radius expansion to a target porosity or stress, periodic-cell compaction to a target stress, gravitational deposition;
 - :func:`save` / :func:`load`: specimens in the results-file format;
 - :func:`quality`: porosity, coordination, homogeneity by layer, fabric and stress isotropy in one report.
 """

@@ -21,6 +21,13 @@ batches from the bottom up, at intervals, under gravity, and the assembly is
 run until its kinetic energy is small. N is fixed throughout, so one compiled
 step serves the whole deposition.
 
+**Compaction in a periodic cell** (:func:`compact_periodic`): the cell
+itself is shrunk by the stress servo of the virtual laboratory
+(:func:`jaxdem.lab.scenes.consolidate`, the PFC/YADE periodic-compressor
+practice) until every normal stress (Love-Weber, over the cell volume) is
+within ``tolerance`` of the target and the unbalanced-force ratio is below
+it; friction during compaction again selects dense or loose.
+
 Host-side drivers around :func:`jaxdem.run`; everything inside a run is jit-compiled.
 """
 
@@ -381,3 +388,78 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
     edges = np.concatenate([[0.0], tops])
     return Layered(sim, tops, targets, slab_porosity(sim.state, edges, area=area))
 
+
+
+@dataclasses.dataclass
+class PeriodicCompaction:
+    """Outcome of :func:`compact_periodic`."""
+
+    lab: object  # the jaxdem.lab.LabState, ready for a lab test (drained_triaxial, ...)
+    stress: np.ndarray  # (dim, dim) Love-Weber stress of the cell [Pa], compression positive
+    porosity: float
+    coordination: float  # 2 contacts / N
+    unbalanced_force_ratio: float
+    steps: int  # steps the compaction took
+
+    @property
+    def sim(self) -> SimState:
+        return self.lab.sim
+
+    @property
+    def mean_stress(self) -> float:
+        return float(np.trace(self.stress) / self.stress.shape[0])
+
+    @property
+    def void_ratio(self) -> float:
+        return self.porosity / (1.0 - self.porosity)
+
+
+def compact_periodic(system: System, state: State, stress: float, friction: float | None = None, damping: float | None = 0.2,
+                     strain_per_step: float = 1e-5, tolerance: float = 0.01, record_every: int = 500, max_steps: int = 500_000,
+                     search: NeighbourSearch | None = None) -> PeriodicCompaction:
+    """Compact a periodic specimen isotropically to the mean stress ``stress`` [Pa] by shrinking its cell.
+
+    Args:
+      system: the scene's laws, materials and dt.
+      state: a ``State`` with a periodic ``cell`` (e.g. from
+        :func:`jaxdem.specimen.random_packing` in ``Box(..., periodic=True)``).
+      friction: inter-particle friction during compaction only (0 -> dense, the
+        physical value or more -> loose); ``None`` keeps the material's.
+      damping: Cundall local damping coefficient used while compacting (``None``: the system's own).
+      strain_per_step: the largest cell strain increment per step (the servo's rate limit).
+      tolerance: relative stress tolerance on every axis and the unbalanced-force ratio limit.
+        The servo controls the normal stresses (the cell stays a box); the
+        shear stresses of a small random specimen are what its fabric gives
+        (about 10 % of p at 60 spheres).
+    Returns:
+      :class:`PeriodicCompaction`; ``.lab`` continues into any test of :mod:`jaxdem.lab.scenes`.
+    Raises:
+      RuntimeError: not in equilibrium at the target after ``max_steps``.
+    """
+    from ..damping import LocalDamping
+    from ..lab.runner import begin
+    from ..lab.scenes import consolidate
+
+    if state.cell is None:
+        raise ValueError("compact_periodic needs a periodic State.cell (State.create(..., cell=jaxdem.Cell.create(sides))); "
+                         "for a wall box use expand_to_stress")
+    if not np.isfinite(stress) or stress <= 0:
+        raise ValueError(f"stress must be a finite target mean stress > 0 Pa; got {stress}")
+    if not 0 < strain_per_step < 0.01:
+        raise ValueError(f"strain_per_step must be in (0, 0.01); got {strain_per_step}")
+    if damping is not None:
+        system = system.replace(damping=LocalDamping(damping))
+    if search is None:
+        search = NeighbourSearch.for_particles(state.position, state.radius, cell=state.cell, capacity_multiplier=1.5)
+    lab = begin(system, init(system, state, search))
+    lab, rec = consolidate(system, lab, stress, friction=friction, max_rate=strain_per_step / float(system.dt),
+                           record_every=record_every, max_steps=max_steps, tolerance=tolerance)
+    from .generate import solid_volume as particle_volume
+
+    final = lab.sim.state
+    volume = abs(float(np.linalg.det(np.asarray(final.cell.shape))))  # area in 2D: porosity is the area fraction of voids
+    return PeriodicCompaction(
+        lab=lab, stress=np.asarray(rec["stress"][-1]), porosity=1.0 - particle_volume(final.radius, final.dim) / volume,
+        coordination=2.0 * float(rec["contacts"][-1]) / final.count, unbalanced_force_ratio=float(rec["unbalanced"][-1]),
+        steps=len(rec["time"]) * record_every,
+    )
