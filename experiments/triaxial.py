@@ -2,8 +2,11 @@
 
     python -m experiments.triaxial [--n 2000] [--strain 0.2] [--pressure 1e5]
 
-One random gas (seed 0) is consolidated isotropically to p0 twice: with
-frictionless contacts (dense specimen) and with mu = 0.5 (loose specimen);
+One random gas (seed 0, solid fraction 0.3: the gas of
+experiments/yade_periodic.py) is consolidated isotropically to p0 twice by
+:func:`jaxdem.specimen.compact.compact_periodic` (cell strain <= 1e-5 per step,
+local damping 0.2, dt = 0.15 t_R): with frictionless contacts (dense
+specimen) and with mu = 0.5 (loose specimen);
 both are then sheared with mu = 0.5 at a constant axial strain rate while
 the lateral stresses are held at p0 by the servo. Results: one netCDF file
 per specimen in experiments/results/, a summary JSON, and docs/triaxial.png
@@ -25,29 +28,32 @@ jax.config.update("jax_enable_x64", True)
 import numpy as np
 
 from jaxdem.lab import scenes
+from jaxdem.specimen import compact
 
 ROOT = Path(__file__).resolve().parents[1]
 RESULTS = ROOT / "experiments" / "results"
 
 #: material: E/p0 = 1e4 (with E/p0 = 1e3 the grains are so soft -- overlaps ~2 % of R -- that a dense
 #: 150-sphere specimen did not dilate; at 1e4 it peaks and dilates, as measured while writing this script)
-MATERIAL = {"poisson": 0.3, "density": 2650.0, "restitution": 0.5, "radius": 1e-3, "width": 0.2}
 SHEAR_FRICTION = 0.5
 PREPARATION = {"dense": 0.0, "loose": SHEAR_FRICTION}
 
 
 def run(n: int, axial_strain: float, pressure: float, strain_per_step: float, record_every: int, young: float) -> dict:
+    from experiments.yade_periodic import COMPACTION_STRAIN_PER_STEP, gas, jaxdem_scene
+
     out = {}
+    position, radii, side = gas(n)  # the gas of the YADE comparison (solid fraction 0.3, R = 1 mm +- 20 %)
     for name, prep_friction in PREPARATION.items():
         t0 = time.perf_counter()
         print(f"{name}: consolidating", flush=True)
-        system, lab = scenes.periodic_specimen(n=n, dim=3, seed=0, fraction=0.25, damping=0.2, friction=SHEAR_FRICTION, young=young, **MATERIAL)
-        lab, _ = scenes.consolidate(system, lab, pressure, friction=prep_friction, max_rate=2 * strain_per_step / float(system.dt),
-                                    record_every=record_every, max_steps=400_000)
+        system, state = jaxdem_scene(position, radii, side, young=young)
+        res = compact.compact_periodic(system, state, pressure, friction=prep_friction, strain_per_step=COMPACTION_STRAIN_PER_STEP,
+                                       record_every=record_every, max_steps=2_000_000)
         t1 = time.perf_counter()
-        print(f"{name}: consolidated in {t1 - t0:.0f} s; shearing", flush=True)
+        print(f"{name}: consolidated in {t1 - t0:.0f} s ({res.steps} steps, e = {res.void_ratio:.3f}); shearing", flush=True)
         rate = strain_per_step / float(system.dt)
-        lab, ds = scenes.drained_triaxial(system, lab, rate, axial_strain, confining=pressure, record_every=record_every)
+        lab, ds = scenes.drained_triaxial(system, res.lab, rate, axial_strain, confining=pressure, record_every=record_every)
         t2 = time.perf_counter()
         ds.attrs.update(specimen=name, preparation_friction=prep_friction, shear_friction=SHEAR_FRICTION, n=n, young=young)
         RESULTS.mkdir(parents=True, exist_ok=True)
@@ -97,7 +103,7 @@ def main() -> None:
     ap.add_argument("--n", type=int, default=2000)
     ap.add_argument("--strain", type=float, default=0.2)
     ap.add_argument("--pressure", type=float, default=1e5)
-    ap.add_argument("--strain-per-step", type=float, default=1.5e-5)
+    ap.add_argument("--strain-per-step", type=float, default=2e-5)
     ap.add_argument("--record-every", type=int, default=500)
     ap.add_argument("--young", type=float, default=1e9)
     args = ap.parse_args()
