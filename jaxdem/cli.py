@@ -99,11 +99,34 @@ def _run(args) -> int:
     except config.ConfigError as exc:
         raise SystemExit(str(exc)) from None
     wall = time.perf_counter() - t0
+    if cfg.lab is not None:
+        return _lab_summary(cfg, sim, path, wall)
     ds = io.open(path)
     picture = _picture(ds, path.with_suffix(".png")) if cfg.output.picture else None
     height = np.asarray(sim.state.position)[:, -1]
     summary = {"title": cfg.title, "N": int(sim.state.count), "steps": int(sim.step), "simulated_time_s": float(sim.time),
                "wall_time_s": round(wall, 2), "mean_height_mm": 1e3 * float(height.mean()), "max_height_mm": 1e3 * float(height.max())}
+    print(f"jaxdem {jd.__version__}: " + json.dumps(summary))
+    print(f"wrote {path}" + (f" and {picture}" if picture else ""))
+    return 0
+
+
+def _lab_summary(cfg, sim, path, wall) -> int:
+    import xarray as xr
+
+    import jaxdem as jd
+    from jaxdem import plot
+
+    with xr.open_dataset(path, engine="h5netcdf") as ds:
+        ds = ds.load()
+    axial = ds["shear_strain"] if ds.attrs.get("test") == "simple_shear" else ds["axial_strain"]
+    picture = None
+    if cfg.output.picture:
+        picture = plot.stress_strain(axial.values, {"q/p": ds["stress_ratio"].values}, volumetric=ds["volumetric_strain"].values,
+                                     path=path.with_suffix(".png"), xlabel=f"{axial.name.replace('_', ' ')} [-]",
+                                     title=f"{cfg.title}: {ds.attrs.get('test', '')}")
+    summary = {"title": cfg.title, "N": int(sim.state.count), "steps": int(sim.step), "wall_time_s": round(wall, 2),
+               "p_Pa": float(ds["p"][-1]), "q_over_p": float(ds["stress_ratio"][-1]), "void_ratio": float(ds["void_ratio"][-1])}
     print(f"jaxdem {jd.__version__}: " + json.dumps(summary))
     print(f"wrote {path}" + (f" and {picture}" if picture else ""))
     return 0

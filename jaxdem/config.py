@@ -126,11 +126,14 @@ class RandomPacking(_Section):
     lower: Vector
     upper: Vector
     seed: int = 0
+    periodic: bool = False  # the box is a periodic cell (minimum-image RSA; lower must be the origin)
 
     @model_validator(mode="after")
     def _box(self):
         if len(self.lower) not in (2, 3) or len(self.lower) != len(self.upper) or not all(u > lo for lo, u in zip(self.lower, self.upper)):
             raise ValueError("upper: lower and upper need 2 or 3 components with upper > lower")
+        if self.periodic and any(lo != 0 for lo in self.lower):
+            raise ValueError("lower: a periodic cell starts at the origin; give lower = [0, 0(, 0)]")
         return self
 
 
@@ -291,6 +294,53 @@ class Stage(_Section):
         return self
 
 
+class LabStage(_Section):
+    """One stage of a virtual laboratory test (jaxdem.lab.scenes); compression positive.
+
+    ``test``: "isotropic" (compression to ``stress`` until in equilibrium; ``friction``
+    during it selects dense or loose), "drained_triaxial" (axial strain to ``strain``,
+    lateral stresses held at ``stress``, default the current mean stress),
+    "constant_volume" (undrained), "oedometric" (K0), "simple_shear" (shear strain
+    ``strain`` at the normal stress ``stress``; periodic cells only). The loading
+    rate is ``strain_per_step`` (rate = strain_per_step / dt)."""
+
+    test: Literal["isotropic", "drained_triaxial", "constant_volume", "oedometric", "simple_shear"]
+    stress: Positive | None = None  # Pa in 3D; N/m in 2D (spheres in a plane: stress per unit length)
+    friction: Annotated[float, Field(ge=0)] | None = None  # isotropic only: friction while compacting
+    strain: Positive | None = None  # axial (or shear) strain of the stage
+    strain_per_step: Annotated[float, Field(gt=0, lt=0.01)] = 1.0e-5
+    tolerance: Annotated[float, Field(gt=0, lt=1)] = 0.01  # isotropic: stress tolerance and unbalanced-force ratio
+    max_steps: Annotated[int, Field(ge=1)] = 500_000  # isotropic: give up after this many steps
+
+    @model_validator(mode="after")
+    def _fields(self):
+        if self.test == "isotropic":
+            if self.stress is None:
+                raise ValueError("stress: an isotropic stage needs the target mean stress [Pa]")
+            if self.strain is not None:
+                raise ValueError("strain: an isotropic stage runs to its stress; leave strain out")
+        else:
+            if self.strain is None:
+                raise ValueError(f"strain: a {self.test} stage needs the strain to reach")
+            if self.friction is not None:
+                raise ValueError("friction: only an isotropic (preparation) stage sets its own friction")
+            if self.test in ("constant_volume", "oedometric") and self.stress is not None:
+                raise ValueError(f"stress: a {self.test} stage is strain controlled on every axis; leave stress out")
+        return self
+
+
+class LabConfig(_Section):
+    """Run the particles as a virtual laboratory test (book ch. 5, 12) instead of ``[[stages]]``.
+
+    The boundary is the periodic cell of ``particles`` (kind "random", periodic = true)
+    or the wall box of ``[walls]`` (lower/upper); no gravity. Each stage's stress path
+    is written, when the stage ends, to ``OUT/NAME.<k>-<test>.nc`` (xarray/netCDF)."""
+
+    damping: Annotated[float, Field(ge=0, lt=1)] = 0.2  # Cundall local damping coefficient
+    record_every: Annotated[int, Field(ge=1)] = 500
+    stages: Annotated[list[LabStage], Field(min_length=1)]
+
+
 class RunConfig(_Section):
     """A whole run. Every section is optional; the defaults are the settle benchmark."""
 
@@ -306,11 +356,30 @@ class RunConfig(_Section):
     neighbours: NeighboursConfig = NeighboursConfig()
     output: OutputConfig = OutputConfig()
     stages: list[Stage] = []
+    lab: LabConfig | None = None
 
     @model_validator(mode="after")
     def _stages_or_time(self):
         if self.stages and (self.time.steps is not None or self.time.duration is not None):
             raise ValueError("stages: with [[stages]], give each stage's length there and leave time.steps/time.duration out")
+        if self.lab is not None:
+            if self.stages:
+                raise ValueError("stages: a lab test is loaded by lab.stages; leave [[stages]] out")
+            if self.time.steps is not None or self.time.duration is not None:
+                raise ValueError("time: a lab stage runs to its strain or stress; leave time.steps/time.duration out")
+            if "gravity" in self.model_fields_set and self.gravity != "none":
+                raise ValueError("gravity: lab tests run without gravity; leave gravity out or set it to \"none\"")
+            if "record" in self.model_fields_set:
+                raise ValueError("record: a lab test records its own stress path; set lab.record_every instead")
+            if self.output.vtk:
+                raise ValueError("output.vtk: not written for lab tests")
+            periodic = getattr(self.particles, "periodic", False)
+            box = self.walls is not None and self.walls.lower is not None
+            if periodic == box:
+                raise ValueError("lab: needs exactly one boundary: a periodic cell (particles.kind = \"random\", periodic = true) "
+                                 "or a wall box (walls.lower/upper)")
+            if box and any(s.test == "simple_shear" for s in self.lab.stages):
+                raise ValueError("lab: a simple_shear stage needs a periodic cell (particles.periodic = true)")
         return self
 
 
@@ -322,7 +391,8 @@ _SECTIONS = [("(top level)", RunConfig), ("particles, kind = \"settle\"", Settle
              ("particles.size (kind = \"random\")", SizeDistribution), ("particles, kind = \"file\"", FromFile), ("materials", MaterialsConfig),
              ("contact", ContactConfig), ("walls", WallsConfig), ("walls.planes (array of tables)", Plane), ("time", TimeConfig),
              ("record", RecordConfig), ("neighbours", NeighboursConfig), ("output", OutputConfig), ("stages (array of tables)", Stage),
-             ("stages.walls (array of tables)", WallMotion)]
+             ("stages.walls (array of tables)", WallMotion),
+             ("lab", LabConfig), ("lab.stages (array of tables)", LabStage)]
 
 
 def _type_name(t) -> str:
@@ -522,10 +592,10 @@ def _particles(p, dtype) -> dict:
         k_size, k_pos = jax.random.split(jax.random.key(p.seed))
         radius = law.sample(k_size, p.count)
         try:
-            pos = generate.random_packing(k_pos, radius, generate.Box(tuple(p.lower), tuple(p.upper)))
+            pos = generate.random_packing(k_pos, radius, generate.Box(tuple(p.lower), tuple(p.upper), periodic=p.periodic))
         except generate.GenerationError as exc:
             raise ConfigError(f"particles: {exc}") from None
-        return dict(position=pos, radius=radius)
+        return dict(position=pos, radius=radius, cell=np.asarray(p.upper, float) if p.periodic else None)
     from .io import open as open_results
 
     try:
@@ -585,6 +655,8 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     import jax
     import jax.numpy as jnp
 
+    from .cell import Cell
+    from .damping import LocalDamping
     from .materials import Materials
     from .neighbours import NeighbourSearch
     from .scenes import _cast
@@ -607,18 +679,21 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     walls = _walls(cfg, settle_box)
     if walls is not None and walls.point.shape[1] != dim:
         raise ConfigError(f"walls: {walls.point.shape[1]}-dimensional walls for {dim}-dimensional particles")
-    gravity = None if cfg.gravity == "none" else np.asarray(cfg.gravity, float)
+    gravity = None if (cfg.gravity == "none" or cfg.lab is not None) else np.asarray(cfg.gravity, float)
     if gravity is not None and gravity.shape != (dim,):
         raise ConfigError(f"gravity: needs {dim} components for {dim}D particles; got {cfg.gravity}")
+    cell = None if p.get("cell") is None else Cell.create(p["cell"])
     try:
         state = State.create(p["position"], p["radius"], mats, material=p.get("material", 0), velocity=p.get("velocity"),
-                             angular_velocity=p.get("angular_velocity"), walls=walls, thickness=p.get("thickness"))
+                             angular_velocity=p.get("angular_velocity"), walls=walls, thickness=p.get("thickness"), cell=cell)
     except ValueError as exc:
         raise ConfigError(f"particles: {exc}") from None
     model = _model(cfg.contact)
     record_energy = "energy" in cfg.record.fields if track_energy is None else track_energy
+    if cfg.lab is not None:
+        record_energy = False
     system = System(model=model, materials=mats, dt=jnp.asarray(1.0), gravity=None if gravity is None else jnp.asarray(gravity),
-                    track_energy=record_energy)
+                    track_energy=record_energy, damping=None if cfg.lab is None else LocalDamping(jnp.asarray(cfg.lab.damping)))
     t = cfg.time
     if t.dt_fraction is not None:
         dt = t.dt_fraction * stable_step(system, state)
@@ -639,6 +714,10 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
             raise ConfigError(f"{where}.duration: shorter than one time step ({dt:g} s)")
         return n
 
+    if cfg.lab is not None:
+        search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
+                                               capacity_multiplier=max(cfg.neighbours.capacity_multiplier, 1.5))
+        return Scene(cfg, system, state, search, [], cfg.lab.record_every)
     if cfg.stages:
         stages = []
         for k, s in enumerate(cfg.stages):
@@ -665,6 +744,6 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     else:  # 'count' records over the run: each stage is rounded up to whole record intervals
         every = max(1, total // (r.count or 20))
         stages = [(name, -(-n // every) * every, motion) for name, n, motion in stages]
-    search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin,
+    search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
                                            capacity_multiplier=cfg.neighbours.capacity_multiplier, box=settle_box)
     return Scene(cfg, system, state, search, stages, every)

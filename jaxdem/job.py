@@ -81,11 +81,57 @@ def _log_to(folder: Path) -> None:
         root.addHandler(handler)
 
 
+def run_lab(scene: config_mod.Scene, folder: Path, progress: bool = True) -> tuple[SimState, list[Path]]:
+    """Run the ``[lab]`` stages of a built scene; each stage's Dataset is written when the stage ends.
+
+    Files: ``OUT/NAME.<k>-<test>.nc`` (netCDF via h5netcdf), strains measured
+    from the start of the stage; a killed run keeps every finished stage.
+    """
+    from .lab import scenes
+    from .lab.results import to_dataset
+    from .lab.runner import begin
+
+    cfg, system = scene.config, scene.system
+    name = cfg.output.name or cfg.title
+    dt = float(system.dt)
+    lab = begin(system, init(system, scene.state, scene.search))
+    paths = []
+    for k, st in enumerate(cfg.lab.stages):
+        rate = st.strain_per_step / dt
+        every = cfg.lab.record_every
+        log.info("lab stage %d: %s", k, st.test)
+        if st.test == "isotropic":
+            state0 = lab.sim.state
+            h0 = np.asarray(state0.cell.shape) if state0.cell is not None else None
+            lab, rec = scenes.consolidate(system, lab, st.stress, friction=st.friction, max_rate=rate, record_every=every,
+                                          max_steps=st.max_steps, tolerance=st.tolerance)
+            ds = to_dataset(rec, lab.sim.state, reference_shape=h0, name="isotropic")
+        elif st.test == "drained_triaxial":
+            lab, ds = scenes.drained_triaxial(system, lab, rate, st.strain, confining=st.stress, record_every=every)
+        elif st.test == "simple_shear":
+            lab, ds = scenes.simple_shear(system, lab, rate, st.strain, normal_stress=st.stress, record_every=every)
+        else:
+            lab, ds = getattr(scenes, st.test)(system, lab, rate, st.strain, record_every=every)
+        ds.attrs.update(title=cfg.title, stage=k, test=st.test, config=json.dumps(config_mod.to_dict(cfg)), dt=dt)
+        path = folder / f"{name}.{k}-{st.test}.nc"
+        ds.to_netcdf(path, engine="h5netcdf")
+        paths.append(path)
+        log.info("lab stage %d (%s) written to %s", k, st.test, path)
+    return lab.sim, paths
+
+
 def run(cfg: config_mod.RunConfig, out: str | Path | None = None, progress: bool = True) -> tuple[SimState, Path]:
-    """Build the scene of ``cfg`` and run it into ``OUT/NAME.h5`` (written as it goes)."""
+    """Build the scene of ``cfg`` and run it into ``OUT/NAME.h5`` (written as it goes).
+
+    A config with a ``[lab]`` section runs :func:`run_lab` instead and returns
+    the path of its last stage's file."""
     scene = config_mod.build(cfg)
     folder = Path(out if out is not None else cfg.output.dir)
     _log_to(folder)
+    if cfg.lab is not None:
+        log.info("lab test '%s': N = %d, dt = %g s, float%d -> %s", cfg.title, scene.state.count, float(scene.system.dt), cfg.precision, folder)
+        sim, paths = run_lab(scene, folder, progress)
+        return sim, paths[-1]
     path = folder / f"{cfg.output.name or cfg.title}.h5"
     if path.exists():
         path.unlink()

@@ -1,5 +1,6 @@
 """Scene configs: the default scene, the shipped configs, and an error naming the key for each bad input."""
 
+import json
 from pathlib import Path
 
 import jax
@@ -30,7 +31,11 @@ def test_default_config_is_the_settle_scene_and_the_shipped_file():
 @pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.toml")))
 def test_shipped_configs_build(name):
     scene = config.build(config.load(CONFIGS / f"{name}.toml"))
-    assert scene.n_steps > 0 and scene.n_steps % scene.record_every == 0
+    if scene.config.lab is None:
+        assert scene.n_steps > 0 and scene.n_steps % scene.record_every == 0
+    else:  # a lab test: a periodic cell or a wall box, no gravity, local damping
+        assert (scene.state.cell is not None) != (scene.state.walls is not None)
+        assert scene.system.gravity is None and scene.system.damping is not None
 
 
 def test_impact_config_gives_the_requested_restitution(tmp_path):
@@ -92,6 +97,72 @@ BAD = [
      r"particles\.size\.kind: Input should be 'monodisperse', 'uniform', 'lognormal' or 'grading'; got 'gauss'"),
     ({"stages": [{"name": "a", "steps": 10}], "time": {"steps": 10}}, r"stages: with \[\[stages\]\]"),
 ]
+
+
+_GAS = {"kind": "random", "periodic": True, "count": 40, "size": {"kind": "uniform", "r_min": 0.8e-3, "r_max": 1.2e-3},
+        "lower": [0.0, 0.0], "upper": [0.02, 0.02]}
+_ISO = {"test": "isotropic", "stress": 200.0}
+BAD += [
+    ({"particles": _GAS, "lab": {"stages": [_ISO]}, "stages": [{"name": "a", "steps": 10}]}, r"stages: a lab test is loaded by lab\.stages"),
+    ({"particles": _GAS, "lab": {"stages": [_ISO]}, "gravity": [0.0, -9.81]}, r"gravity: lab tests run without gravity"),
+    ({"particles": {**_GAS, "periodic": False}, "lab": {"stages": [_ISO]}}, r"lab: needs exactly one boundary"),
+    ({"particles": {**_GAS, "periodic": False}, "walls": {"lower": [0.0, 0.0], "upper": [0.02, 0.02]},
+      "lab": {"stages": [{"test": "simple_shear", "strain": 0.1}]}}, r"lab: a simple_shear stage needs a periodic cell"),
+    ({"particles": _GAS, "lab": {"stages": [{"test": "isotropic"}]}}, r"lab\.stages\.0\.stress: an isotropic stage needs the target"),
+    ({"particles": _GAS, "lab": {"stages": [{"test": "drained_triaxial"}]}}, r"lab\.stages\.0\.strain: a drained_triaxial stage needs the strain"),
+    ({"particles": _GAS, "lab": {"stages": [{"test": "oedometric", "strain": 0.1, "friction": 0.1}]}}, r"friction: only an isotropic"),
+    ({"particles": _GAS, "lab": {"stages": [{"test": "constant_volume", "strain": 0.1, "stress": 5.0}]}}, r"strain controlled on every axis"),
+    ({"particles": _GAS, "lab": {"stages": [_ISO]}, "record": {"every": 10}}, r"record: a lab test records its own stress path"),
+    ({"particles": _GAS, "lab": {"stages": []}}, r"lab\.stages: List should have at least 1 item"),
+    ({"particles": {**_GAS, "lower": [0.001, 0.0]}, "lab": {"stages": [_ISO]}}, r"particles\.lower: a periodic cell starts at the origin"),
+    ({"particles": _GAS, "lab": {"stages": [{"test": "triaxial", "strain": 0.1}]}}, r"lab\.stages\.0\.test: Input should be 'isotropic'"),
+]
+
+
+def test_lab_config_runs_end_to_end_through_the_cli(tmp_path, monkeypatch):
+    """A 2D periodic lab config (40 disks): isotropic compaction, then a drained biaxial stage; one netCDF
+    file per stage, written as each stage ends, and the stress-strain picture."""
+    import xarray as xr
+
+    monkeypatch.chdir(tmp_path)
+    (tmp_path / "tiny.toml").write_text("""
+title = "tiny"
+[particles]
+kind = "random"
+periodic = true
+count = 40
+size = { kind = "uniform", r_min = 0.8e-3, r_max = 1.2e-3 }
+lower = [0.0, 0.0]
+upper = [0.02, 0.02]
+[materials]
+young = 1.0e9
+density = 2650.0
+[time]
+dt_fraction = 0.2
+[lab]
+record_every = 200
+[[lab.stages]]
+test = "isotropic"
+stress = 200.0
+friction = 0.1
+strain_per_step = 5.0e-5
+[[lab.stages]]
+test = "drained_triaxial"
+stress = 200.0
+strain = 0.02
+strain_per_step = 5.0e-5
+""")
+    assert cli.main(["run", "tiny.toml", "--quiet"]) == 0
+    out = tmp_path / "jaxdem-output"
+    iso = xr.open_dataset(out / "tiny.0-isotropic.nc", engine="h5netcdf").load()
+    tri = xr.open_dataset(out / "tiny.1-drained_triaxial.nc", engine="h5netcdf").load()
+    np.testing.assert_allclose(np.diagonal(iso.stress.values[-1]), 200.0, rtol=0.01)  # consolidated to the target
+    assert float(iso.unbalanced_force_ratio[-1]) < 0.01 and iso.attrs["test"] == "isotropic"
+    np.testing.assert_allclose(float(tri.axial_strain[-1]), 0.02, rtol=1e-9)  # 400 steps of 5e-5
+    np.testing.assert_allclose(tri.stress.values[1:, 0, 0], 200.0, rtol=0.05)  # lateral stress held by the servo
+    assert float(tri.q[-1]) > 0.2 * 200.0  # the sample carries a deviator
+    assert json.loads(tri.attrs["config"])["lab"]["stages"][1]["strain"] == 0.02
+    assert (out / "tiny.1-drained_triaxial.png").stat().st_size > 10_000
 
 
 @pytest.mark.parametrize("data,message", BAD, ids=[str(i) for i in range(len(BAD))])

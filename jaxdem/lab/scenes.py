@@ -82,7 +82,7 @@ def box_specimen(n: int = 300, dim: int = 3, seed: int = 0, fraction: float = 0.
 
 
 def _steps(strain: float, rate: float, dt: float, record_every: int) -> int:
-    n = int(np.ceil(abs(strain) / (abs(rate) * dt) / record_every))
+    n = int(np.ceil(abs(strain) / (abs(rate) * dt) / record_every - 1e-9))  # 2.0000000001 records are 2, not 3
     return max(n, 1) * record_every
 
 
