@@ -107,8 +107,8 @@ class SimState:
 
     state: State
     neighbours: Any  # jax_md.partition.NeighborList or neighbours.AllPairs
-    history: Array  # (N, K, dim) tangential history per neighbour slot
-    wall_history: Array | None  # (N, W, dim)
+    history: Array  # (N, K, H) contact history per neighbour slot (H = model.history_width(dim), dim for Hertz-Mindlin)
+    wall_history: Array | None  # (N, W, H)
     wall_force: Array | None  # (W, dim) force of the particles on each wall
     time: Array
     step: Array
@@ -131,7 +131,12 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     damping_validate(system.damping)
     if system.track_energy and (system.damping is not None or state.cell is not None):
         raise ValueError("track_energy=True cannot be combined with System.damping or a periodic State.cell (their work is not booked)")
+    if system.track_energy and not system.model.is_core(state.dim):
+        laws = ", ".join(type(law).__name__ for law in system.model.laws)
+        raise ValueError(f"track_energy=True is not supported yet for this contact model ({laws}): the energy ledger books only "
+                         "Hertz/linear normal and Mindlin/linear-Coulomb tangential laws, not rolling torques or hysteretic laws")
     if check:
+        system.model.validate()
         state.validate()
         system.materials.validate()
         check_step(float(system.dt), system, state)
@@ -144,8 +149,9 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         raise ValueError("the NeighbourSearch must be built with cell=state.cell for a periodic state (and without one otherwise)")
     nbrs = search.allocate(state.position, cell=state.cell)
     dim = state.dim
-    history = jnp.zeros(nbrs.idx.shape + (dim,), state.position.dtype)
-    wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, dim), state.position.dtype)
+    width = system.model.history_width(dim)  # dim for Hertz/linear x Mindlin/Coulomb (contact.model)
+    history = jnp.zeros(nbrs.idx.shape + (width,), state.position.dtype)
+    wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, width), state.position.dtype)
     sim = SimState(
         state, nbrs, history, wall_history, None, jnp.zeros((), state.position.dtype), jnp.zeros((), jnp.int32),
         Ledger.zero(state.position.dtype) if system.track_energy else None, jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),

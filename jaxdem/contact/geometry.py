@@ -14,7 +14,9 @@ Conventions (body i against body j):
   point, v = (v_i - v_j) + w_i x (a_i n) + w_j x (a_j n), with a_i, a_j the
   distances from the centres to the contact point; its normal part
   v.n = d(delta)/dt is the approach rate;
-* ``arm`` a_i, so that the torque on i of a contact force F is a_i n x F.
+* ``arm`` a_i, so that the torque on i of a contact force F is a_i n x F;
+* ``spin`` w_i - w_j, the relative angular velocity (``None`` when rotation is
+  not integrated); rolling and twisting laws read it (against a wall, w_i).
 
 The contact point is the centre of the overlap lens,
 a_i = (d^2 + R_i^2 - R_j^2) / (2 d), which is R_i - delta/2 for equal spheres.
@@ -36,6 +38,7 @@ class Contact(NamedTuple):
     radius: Array  # () effective radius R*
     mass: Array  # () effective mass m*
     active: Array  # () bool: a real body pair that overlaps
+    spin: Array | None = None  # (rot,) relative angular velocity w_i - w_j [rad/s] (None without rotation)
 
 
 #: overlaps below this fraction of R* are evaluated at the floor (see clamped_overlap)
@@ -87,11 +90,13 @@ def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) 
     overlap = ri + rj - dist
     arm_i = (dist**2 + ri**2 - rj**2) / (2 * dist)
     v = dv
+    spin = None
     if rotation:
         arm_j = dist - arm_i
         v = v + spin_cross(wi, arm_i[..., None] * n) + spin_cross(wj, arm_j[..., None] * n)
+        spin = wi - wj
     active = valid & (overlap > 0)
-    return Contact(n, jnp.where(valid, overlap, 0.0), v, arm_i, ri * rj / (ri + rj), mi * mj / (mi + mj), active)
+    return Contact(n, jnp.where(valid, overlap, 0.0), v, arm_i, ri * rj / (ri + rj), mi * mj / (mi + mj), active, spin)
 
 
 def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation: bool = True) -> Contact:
@@ -100,6 +105,8 @@ def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation
     n = -jnp.broadcast_to(wall_normal, jnp.broadcast_shapes(xi.shape, wall_normal.shape))
     overlap = ri - s
     v = vi - wall_velocity
+    spin = None
     if rotation:
         v = v + spin_cross(wi, s[..., None] * n)
-    return Contact(n, overlap, v, s, ri, mi, overlap > 0)
+        spin = wi
+    return Contact(n, overlap, v, s, ri, mi, overlap > 0, spin)

@@ -5,9 +5,20 @@
 The model evaluates, for one contact seen from body i, the normal law, then
 the tangential law (which needs the normal force for its Coulomb limit), and
 returns the force and torque on i, the updated history and the energy terms.
-Rolling resistance and cohesion slot in as further optional fields evaluated
-in the same place (LIGGGHTS' fixed order: normal, cohesion, tangential,
-rolling). A field left at ``None`` is not compiled at all.
+Rolling resistance (:mod:`jaxdem.contact.rolling`) is a further optional
+field evaluated after them (LIGGGHTS' fixed order: normal, cohesion,
+tangential, rolling). A field left at ``None`` is not compiled at all.
+
+History layout. Each neighbour slot (and each particle-wall pair) holds one
+flat vector of :meth:`ContactModel.history_width` numbers; every law declares
+its width (``law.history_width(dim)``) and reads its own block:
+
+    [ tangential (max(dim, width_t)) | normal (width_n) | rolling (width_r) ]
+
+The tangential block always has at least ``dim`` entries, so Hertz + Mindlin
+keeps the (N, K, dim) history it always had (results unchanged). The
+neighbour-list remap, the wall histories and checkpoints treat the vector as
+a whole, so a new law with history needs no change there.
 """
 
 from __future__ import annotations
@@ -21,10 +32,12 @@ from .._pytree import pytree_dataclass
 from ..materials import PairMaterial
 from .geometry import Contact, cross
 from .normal import Hertz, LinearSpringDashpot
+from .rolling import ConstantTorque, Jiang, RollingSpring
 from .tangential import LinearCoulomb, Mindlin
 
 NormalLaw = Union[Hertz, LinearSpringDashpot]
 TangentialLaw = Union[Mindlin, LinearCoulomb]
+RollingLaw = Union[ConstantTorque, RollingSpring, Jiang]
 
 
 class ContactOutput(NamedTuple):
@@ -39,6 +52,7 @@ class ContactOutput(NamedTuple):
     tangential_damping_force: Array  # (dim,) dashpot part of the tangential force on i [N]
     tangential_spring_force: Array  # (dim,) spring part of the tangential force on i [N]
     normal_stiffness: Array  # () tangent normal stiffness dF_n/d(delta), zero when not in contact [N/m]
+    rolling_torque: Array | None = None  # (rot,) rolling + twisting part of ``torque`` (None without a rolling law)
 
 
 @pytree_dataclass
@@ -51,27 +65,75 @@ class ContactModel:
       tangential: :class:`~jaxdem.contact.tangential.Mindlin`,
         :class:`~jaxdem.contact.tangential.LinearCoulomb`, or ``None`` for
         frictionless contacts (then rotation is not integrated at all).
+      rolling: :class:`~jaxdem.contact.rolling.ConstantTorque`,
+        :class:`~jaxdem.contact.rolling.RollingSpring`,
+        :class:`~jaxdem.contact.rolling.Jiang` (rolling and twisting
+        resistance), or ``None``.
     """
 
     normal: NormalLaw
     tangential: TangentialLaw | None = None
+    rolling: RollingLaw | None = None
 
     @property
     def needs_rotation(self) -> bool:
-        return self.tangential is not None
+        return self.tangential is not None or self.rolling is not None
+
+    @property
+    def laws(self) -> tuple:
+        return tuple(law for law in (self.normal, self.tangential, self.rolling) if law is not None)
+
+    def validate(self) -> None:
+        """Raise if a law parameter is out of range (host-side, concrete values)."""
+        for law in self.laws:
+            if hasattr(law, "validate"):
+                law.validate()
+
+    def is_core(self, dim: int) -> bool:
+        """True for the normal x tangential models that keep only the tangential spring.
+
+        Only these are covered by the energy ledger (``System(track_energy=True)``);
+        rolling torques and the hysteretic laws are not booked there yet.
+        """
+        return self.rolling is None and self.history_width(dim) == dim
+
+    def _blocks(self, dim: int) -> tuple[int, int, int]:
+        t = dim if self.tangential is None else max(dim, self.tangential.history_width(dim))
+        n = self.normal.history_width(dim)
+        r = 0 if self.rolling is None else self.rolling.history_width(dim)
+        return t, n, r
+
+    def history_width(self, dim: int) -> int:
+        """Entries of per-contact history for a ``dim``-dimensional scene (see the module docstring)."""
+        return sum(self._blocks(dim))
+
+    def _split(self, history: Array, dim: int) -> tuple[Array, Array, Array]:
+        t, n, r = self._blocks(dim)
+        return history[..., :t], history[..., t:t + n], history[..., t + n:t + n + r]
+
+    def _normal(self, c: Contact, mat: PairMaterial, history: Array):
+        """(NormalForce, updated normal history) for a law with or without history."""
+        if self.normal.history_width(c.normal.shape[-1]) == 0:
+            return self.normal(c, mat), history
+        return self.normal(c, mat, history), self.normal.next_history(c, mat, history)
 
     def stored_energy(self, c: Contact, mat: PairMaterial, history: Array) -> tuple[Array, Array]:
         """Elastic energy (normal, tangential) held by the contact in its current state.
 
         U_t = k_t |xi|^2 / 2 from the stored history, without re-applying the slider.
         """
-        fn = self.normal(c, mat)
+        dim = c.normal.shape[-1]
+        h_t, h_n, _ = self._split(history, dim)
+        fn = self._normal(c, mat, h_n)[0]
+        history = h_t[..., :dim]
         if self.tangential is None:
             return fn.energy, jnp.zeros_like(fn.energy)
         k_t = self.tangential.stiffness(c, mat, fn)
         return fn.energy, jnp.where(c.active, 0.5 * k_t * jnp.sum(history * history, axis=-1), 0.0)
 
     def __call__(self, c: Contact, mat: PairMaterial, history: Array, dt) -> ContactOutput:
+        if not self.is_core(c.normal.shape[-1]):
+            return self._extended(c, mat, history, dt)
         fn = self.normal(c, mat)
         normal_damping = -(fn.total - fn.elastic)[..., None] * c.normal  # what the end-of-contact rule left
         force = -fn.total[..., None] * c.normal
@@ -87,4 +149,32 @@ class ContactModel:
         return ContactOutput(
             force + ft.force, torque, ft.history, overlap, fn.total, fn.energy, ft.energy, normal_damping, ft.damping_force, ft.spring_force,
             stiffness,
+        )
+
+    def _extended(self, c: Contact, mat: PairMaterial, history: Array, dt) -> ContactOutput:
+        """__call__ for models whose laws keep more history than the tangential spring (block layout)."""
+        dim = c.normal.shape[-1]
+        h_t, h_n, h_r = self._split(history, dim)
+        fn, h_n = self._normal(c, mat, h_n)
+        force = -fn.total[..., None] * c.normal
+        zero = jnp.zeros_like(fn.total)
+        zeros = jnp.zeros_like(force)
+        overlap = jnp.where(c.active, c.overlap, zero)
+        stiffness = jnp.where(c.active, fn.stiffness, zero)
+        torque = jnp.zeros(force.shape[:-1] + ((1 if dim == 2 else 3) if self.needs_rotation else 0,), force.dtype)
+        ft_energy, ft_damp, ft_spring = zero, zeros, zeros
+        if self.tangential is not None:
+            ft = self.tangential(c, mat, fn, h_t, dt)
+            h_t, ft_energy, ft_damp, ft_spring = ft.history, ft.energy, ft.damping_force, ft.spring_force
+            force = force + ft.force
+            torque = torque + c.arm[..., None] * cross(c.normal, ft.force)
+        rolling_torque = None
+        if self.rolling is not None:
+            rt = self.rolling(c, mat, fn, h_r, dt)
+            h_r, rolling_torque = rt.history, rt.torque
+            torque = torque + rt.torque
+        normal_damping = -(fn.total - fn.elastic)[..., None] * c.normal
+        history = jnp.concatenate([h_t, h_n, h_r], axis=-1)
+        return ContactOutput(
+            force, torque, history, overlap, fn.total, fn.energy, ft_energy, normal_damping, ft_damp, ft_spring, stiffness, rolling_torque,
         )

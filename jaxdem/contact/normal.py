@@ -72,6 +72,9 @@ class LinearSpringDashpot:
     stiffness: Array
     clip_tensile: bool = static_field(default=False)
 
+    def history_width(self, dim: int) -> int:
+        return 0
+
     def __call__(self, c: Contact, mat: PairMaterial) -> NormalForce:
         k = jnp.asarray(self.stiffness)
         delta = jnp.maximum(c.overlap, 0.0)
@@ -106,6 +109,9 @@ class Hertz:
     """
 
     clip_tensile: bool = static_field(default=False)
+
+    def history_width(self, dim: int) -> int:
+        return 0
 
     def __call__(self, c: Contact, mat: PairMaterial) -> NormalForce:
         delta = clamped_overlap(c)

@@ -81,14 +81,32 @@ def _shrink(limit: Array, size: Array) -> Array:
 MAX_ROTATION_STRETCH = 10.0
 
 
+def tangent_part(v: Array, n: Array) -> Array:
+    """v - (v.n) n: the part of v in the tangent plane of unit normal n."""
+    return v - jnp.sum(v * n, axis=-1, keepdims=True) * n
+
+
+def rotate_into_plane(x: Array, n: Array) -> Array:
+    """A stored tangent vector carried into the current tangent plane: projected, then rescaled to its length.
+
+    The stretch is capped at :data:`MAX_ROTATION_STRETCH` (a vector nearly
+    parallel to the new normal is not blown up).
+    """
+    length = _norm(x)
+    x = tangent_part(x, n)
+    return x * jnp.minimum(length / _norm(x), MAX_ROTATION_STRETCH)[..., None]
+
+
 def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: Array, normal: NormalForce, dt) -> TangentialForce:
-    """One step of the elastic-history spring + Coulomb slider (see module doc)."""
+    """One step of the elastic-history spring + Coulomb slider (see module doc).
+
+    The same mechanism serves the rolling spring of
+    :mod:`jaxdem.contact.rolling` (a torque-like "force", an angle-like history).
+    """
     n = c.normal
-    v_t = c.velocity - jnp.sum(c.velocity * n, axis=-1, keepdims=True) * n
+    v_t = tangent_part(c.velocity, n)
     # 1. rotate the stored displacement into the current tangent plane (keep its length)
-    length = _norm(xi)
-    xi = xi - jnp.sum(xi * n, axis=-1, keepdims=True) * n
-    xi = xi * jnp.minimum(length / _norm(xi), MAX_ROTATION_STRETCH)[..., None]
+    xi = rotate_into_plane(xi, n)
     # 2. accumulate the relative tangential displacement
     xi = xi + v_t * dt
     # 3. Coulomb slider on the spring; the dashpot acts only while sticking
@@ -132,6 +150,9 @@ class LinearCoulomb:
     stiffness_ratio: Array = 2.0 / 7.0
     damped: bool = static_field(default=False)
 
+    def history_width(self, dim: int) -> int:
+        return dim
+
     def stiffness(self, c: Contact, mat: PairMaterial, normal: NormalForce) -> Array:
         return jnp.asarray(self.stiffness_ratio) * normal.stiffness
 
@@ -153,6 +174,9 @@ class Mindlin:
     """
 
     damped: bool = static_field(default=True)
+
+    def history_width(self, dim: int) -> int:
+        return dim
 
     def stiffness(self, c: Contact, mat: PairMaterial, normal: NormalForce) -> Array:
         return 8.0 * mat.shear * jnp.sqrt(c.radius * clamped_overlap(c))
