@@ -5,6 +5,8 @@ __version__ = "0.1.0"
 from .cell import Cell as Cell
 from .contact import ContactModel as ContactModel, Hertz as Hertz, LinearCoulomb as LinearCoulomb
 from .contact import LinearSpringDashpot as LinearSpringDashpot, Mindlin as Mindlin
+from .contact import ConstantTorque as ConstantTorque, Jiang as Jiang, RollingSpring as RollingSpring
+from .contact import MindlinDeresiewicz as MindlinDeresiewicz, Thornton as Thornton
 from .damping import LocalDamping as LocalDamping, ViscousDamping as ViscousDamping
 from .energy import energies as energies
 from .errors import SimulationError as SimulationError

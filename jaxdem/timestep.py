@@ -16,7 +16,7 @@ from __future__ import annotations
 
 import numpy as np
 
-from .contact.normal import Hertz, LinearSpringDashpot
+from .contact.normal import Hertz, LinearSpringDashpot, Thornton
 
 REFERENCE_OVERLAP = 0.1  # delta / R* at which the Hertz stiffness sets the stable limit
 
@@ -86,7 +86,7 @@ def stable_step(system, state) -> float:
         zeta = -log_e / np.sqrt(np.pi**2 + log_e**2)
         if isinstance(normal, LinearSpringDashpot):
             k = float(np.max(np.asarray(normal.stiffness)))
-        elif isinstance(normal, Hertz):
+        elif isinstance(normal, (Hertz, Thornton)):  # Thornton's stiffness never exceeds Hertz's at the same overlap
             k = 2.0 * young * np.sqrt(r_eff * REFERENCE_OVERLAP * r_eff)
         else:  # pragma: no cover - new laws must say how stiff they are
             raise TypeError(f"no stable-step rule for {type(normal).__name__}")
@@ -100,7 +100,7 @@ def recommended_step(system, state, fraction: float = 0.2) -> float:
     LIGGGHTS warns above 0.2 t_R; 0.1-0.2 is common practice. The accuracy
     bought by smaller fractions is measured in ``docs/accuracy.md``.
     """
-    if isinstance(system.model.normal, Hertz):
+    if isinstance(system.model.normal, (Hertz, Thornton)):
         mats = system.materials
         mat = np.asarray(state.material)
         r = np.asarray(state.radius)
@@ -119,7 +119,7 @@ def check_step(dt: float, system, state) -> None:
     if dt >= limit:
         law = type(system.model.normal).__name__
         rule = "2 sqrt(m*/k_n)(sqrt(1+zeta^2)-zeta)" + (
-            f" with k_n = 2E* sqrt(R* delta) at delta = {REFERENCE_OVERLAP} R*" if law == "Hertz" else ""
+            f" with k_n = 2E* sqrt(R* delta) at delta = {REFERENCE_OVERLAP} R*" if law in ("Hertz", "Thornton") else ""
         )
         raise ValueError(
             f"dt = {dt:.4g} s is above the stable limit {limit:.4g} s of central-difference integration "

@@ -31,12 +31,12 @@ from jax import Array
 from .._pytree import pytree_dataclass
 from ..materials import PairMaterial
 from .geometry import Contact, cross
-from .normal import Hertz, LinearSpringDashpot
+from .normal import Hertz, LinearSpringDashpot, Thornton
 from .rolling import ConstantTorque, Jiang, RollingSpring
-from .tangential import LinearCoulomb, Mindlin
+from .tangential import LinearCoulomb, Mindlin, MindlinDeresiewicz
 
-NormalLaw = Union[Hertz, LinearSpringDashpot]
-TangentialLaw = Union[Mindlin, LinearCoulomb]
+NormalLaw = Union[Hertz, LinearSpringDashpot, Thornton]
+TangentialLaw = Union[Mindlin, LinearCoulomb, MindlinDeresiewicz]
 RollingLaw = Union[ConstantTorque, RollingSpring, Jiang]
 
 
@@ -57,13 +57,15 @@ class ContactOutput(NamedTuple):
 
 @pytree_dataclass
 class ContactModel:
-    """Normal law x tangential law (x rolling, cohesion ... in later laws).
+    """Normal law x tangential law x rolling law (cohesion ... in later laws).
 
     Attributes:
-      normal: :class:`~jaxdem.contact.normal.Hertz` or
-        :class:`~jaxdem.contact.normal.LinearSpringDashpot`.
+      normal: :class:`~jaxdem.contact.normal.Hertz`,
+        :class:`~jaxdem.contact.normal.LinearSpringDashpot` or
+        :class:`~jaxdem.contact.normal.Thornton` (elasto-plastic).
       tangential: :class:`~jaxdem.contact.tangential.Mindlin`,
-        :class:`~jaxdem.contact.tangential.LinearCoulomb`, or ``None`` for
+        :class:`~jaxdem.contact.tangential.LinearCoulomb`,
+        :class:`~jaxdem.contact.tangential.MindlinDeresiewicz`, or ``None`` for
         frictionless contacts (then rotation is not integrated at all).
       rolling: :class:`~jaxdem.contact.rolling.ConstantTorque`,
         :class:`~jaxdem.contact.rolling.RollingSpring`,

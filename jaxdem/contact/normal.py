@@ -18,11 +18,13 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
+from .._validate import require
 from ..materials import PairMaterial
-from .geometry import Contact, clamped_overlap
+from .geometry import OVERLAP_FLOOR, Contact, clamped_overlap
 
 
 class NormalForce(NamedTuple):
@@ -124,3 +126,84 @@ class Hertz:
         elastic = (2.0 / 3.0) * s_n * delta
         energy = (4.0 / 15.0) * s_n * delta**2
         return _finish(elastic, gamma * rate, energy, s_n, c.active, self.clip_tensile)
+
+
+def _hertz(young, radius, delta):
+    """Hertz force, energy and tangent stiffness for curvature radius ``radius`` at overlap ``delta``."""
+    root = jnp.sqrt(radius * delta)
+    return (4.0 / 3.0) * young * root * delta, (8.0 / 15.0) * young * root * delta**2, 2.0 * young * root
+
+
+@pytree_dataclass
+class Thornton:
+    """Thornton (1997) elastic-perfectly plastic normal contact (O'Sullivan 2011 §3.6.3).
+
+    Hertz until the contact pressure reaches the limiting pressure p_y, at
+
+        delta_y = (pi p_y / (2 E*))^2 R*,   F_y = 4/3 E* sqrt(R*) delta_y^{3/2};
+
+    beyond it the pressure is capped at p_y over the plastic part of the
+    contact area, so the force grows linearly:
+
+        F = F_y + pi p_y R* (delta - delta_y).
+
+    Unloading (and elastic reloading) from the largest overlap delta_max,
+    F_max is Hertzian with an enlarged radius R_p and a permanent overlap delta_p:
+
+        F = 4/3 E* sqrt(R_p) (delta - delta_p)^{3/2},
+        R_p = 4 E* / (3 F_max) ((2 F_max + F_y) / (2 pi p_y))^{3/2},
+        delta_p = delta_max - (3 F_max / (4 E* sqrt(R_p)))^{2/3}.
+
+    The force vanishes for delta < delta_p: a plastic impact separates before
+    the overlap closes. There is no dashpot: the loss is the plastic work, so
+    the restitution falls with the impact speed v as (Thornton 1997, eq. 28)
+
+        e = (6 sqrt(3)/5)^{1/2} [1 - (v_y/v)^2 / 6]^{1/2}
+            [(v_y/v) / ((v_y/v) + 2 sqrt(6/5 - (v_y/v)^2/5))]^{1/4}    (v > v_y),
+
+    e = 1 below the yield speed v_y = (16/15 E* sqrt(R*) delta_y^{5/2} / m*)^{1/2}
+    (1.56 (p_y^5 / (E*^4 rho))^{1/2} for a sphere on a rigid wall). The
+    restitution of the materials table is not used.
+
+    The largest overlap is the law's history (one entry per contact slot),
+    dropped when the contact opens. The stored elastic energy is that of the
+    unloading curve, 8/15 E* sqrt(R_p) (delta - delta_p)^{5/2}.
+
+    Attributes:
+      yield_pressure: p_y [Pa], finite and > 0, an array leaf.
+
+    References:
+      C. Thornton (1997) J. Appl. Mech. 64:383-386.
+      C. Thornton, Z. Ning (1998) Powder Technol. 99:154-162.
+    """
+
+    yield_pressure: Array
+
+    def validate(self) -> None:
+        require("Thornton.yield_pressure", self.yield_pressure, lambda p: (p > 0) & np.isfinite(p), "finite and > 0 Pa")
+
+    def history_width(self, dim: int) -> int:
+        return 1
+
+    def yield_overlap(self, c: Contact, mat: PairMaterial) -> Array:
+        return (jnp.pi * jnp.asarray(self.yield_pressure) / (2.0 * mat.young)) ** 2 * c.radius
+
+    def next_history(self, c: Contact, mat: PairMaterial, history: Array) -> Array:
+        """The largest overlap of the contact so far (zero once it opens)."""
+        return jnp.where(c.active, jnp.maximum(history[..., 0], clamped_overlap(c)), 0.0)[..., None]
+
+    def __call__(self, c: Contact, mat: PairMaterial, history: Array | None = None) -> NormalForce:
+        p_y = jnp.asarray(self.yield_pressure)
+        e, r = mat.young, c.radius
+        delta = clamped_overlap(c)
+        peak = delta if history is None else jnp.maximum(history[..., 0], delta)
+        d_y = self.yield_overlap(c, mat)
+        f_y = _hertz(e, r, d_y)[0]
+        f_max = f_y + jnp.pi * p_y * r * jnp.maximum(peak - d_y, 0.0)
+        r_p = 4.0 * e / (3.0 * f_max) * ((2.0 * f_max + f_y) / (2.0 * jnp.pi * p_y)) ** 1.5
+        d_p = peak - (3.0 * f_max / (4.0 * e * jnp.sqrt(r_p))) ** (2.0 / 3.0)
+        elastic = _hertz(e, r, delta)
+        plastic = _hertz(e, r_p, jnp.maximum(delta - d_p, OVERLAP_FLOOR * r))
+        yielded = peak > d_y
+        force, energy, stiffness = (jnp.where(yielded, p, q) for p, q in zip(plastic, elastic))
+        return _finish(force, jnp.zeros_like(force), energy, stiffness, c.active, False)

@@ -190,3 +190,100 @@ class Mindlin:
         else:
             gamma = jnp.zeros_like(k_t)
         return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt)
+
+
+def _virgin(size: Array, limit: Array, slip_size: Array) -> Array:
+    """Mindlin-Deresiewicz virgin curve |F| = mu N [1 - (1 - s/s*)^{3/2}] (capped at full slip s >= s*)."""
+    ratio = jnp.minimum(size / jnp.maximum(slip_size, _tiny(slip_size)), 1.0)
+    return limit * (1.0 - (1.0 - ratio) ** 1.5)
+
+
+@pytree_dataclass
+class MindlinDeresiewicz:
+    """Mindlin & Deresiewicz (1953) tangential law: microslip with load/unload/reload memory.
+
+    For two elastic spheres pressed by a constant normal force N, a
+    tangential displacement s (of i relative to j) loads the contact along
+    the *virgin curve* (Johnson 1985, §7.4 eqs. 7.56-7.59):
+
+        |F| = f(s) = mu N [1 - (1 - s/s*)^{3/2}],   s* = 3 mu N / (16 G* a),  a = sqrt(R* delta),
+
+    whose initial slope is the no-slip Mindlin stiffness 8 G* a and which
+    reaches mu N (gross sliding) at s = s*. On reversal at a turning point
+    (s_r, F_r) the contact unloads (and later reloads) along
+
+        F = F_r - 2 f(|s - s_r| / 2) (s - s_r)/|s - s_r|,
+
+    which is Mindlin & Deresiewicz's unloading/reloading curve (Masing's rule:
+    the virgin curve scaled by two about the turning point). A symmetric
+    cycle between +-s_a therefore traces the closed-form hysteresis loop,
+    and the energy lost per cycle is the loop's area (frictional microslip;
+    there is no dashpot).
+
+    Implementation (incremental, as in Thornton & Yin 1991 / Vu-Quoc & Zhang
+    1999, but written in the displacement form of the curves above): each
+    step the stored vectors are carried into the current tangent plane, the
+    tangential increment v_t dt is added, and a turning point is recorded
+    when the increment points against the current loading direction. The
+    memory is the latest turning point only: an inner unload-reload loop
+    does not return to the outer branch (the "wiping out" rule is not
+    modelled), and when N varies s* follows N with the force kept within
+    mu N (Coulomb), which approximates Thornton's (1991) variable-N rules.
+
+    History (3 dim + 1 entries): s (dim), s_r (dim), F_r (dim), and a flag
+    (1 after the first reversal).
+
+    Energy: the law returns no stored elastic energy (the hysteretic spring
+    has none in closed form); ``System(track_energy=True)`` refuses it.
+
+    References:
+      R. D. Mindlin, H. Deresiewicz (1953) J. Appl. Mech. 20:327-344.
+      K. L. Johnson (1985) Contact Mechanics, CUP, §7.4.
+      C. Thornton, K. K. Yin (1991) Powder Technol. 65:153-166.
+      L. Vu-Quoc, X. Zhang (1999) Proc. R. Soc. Lond. A 455:4013-4044.
+      O'Sullivan (2011) §3.7.1.
+    """
+
+    def history_width(self, dim: int) -> int:
+        return 3 * dim + 1
+
+    def stiffness(self, c: Contact, mat: PairMaterial, normal: NormalForce) -> Array:
+        """Initial (no-slip) stiffness 8 G* sqrt(R* delta)."""
+        return 8.0 * mat.shear * jnp.sqrt(c.radius * clamped_overlap(c))
+
+    def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, history: Array, dt) -> TangentialForce:
+        n = c.normal
+        dim = n.shape[-1]
+        s, s_r, f_r = (rotate_into_plane(history[..., k * dim:(k + 1) * dim], n) for k in range(3))
+        turned = history[..., 3 * dim] > 0.5
+        limit = mat.friction * jnp.abs(normal.total)
+        slip = 1.5 * limit / self.stiffness(c, mat, normal)  # s* = 3 mu N / (16 G* a)
+
+        def force(s, s_r, f_r, turned):
+            d = jnp.where(turned[..., None], s - s_r, s)
+            size = _norm(d)
+            branch = f_r - (2.0 * _virgin(0.5 * size, limit, slip) / size)[..., None] * d
+            virgin = -(_virgin(size, limit, slip) / size)[..., None] * d
+            f = jnp.where(turned[..., None], branch, virgin)
+            return f * _shrink(limit, _norm(f))[..., None]
+
+        step = tangent_part(c.velocity, n) * dt
+        # a turning point where the increment opposes the current loading direction
+        loading = jnp.where(turned[..., None], s - s_r, s)
+        reverse = jnp.sum(step * loading, axis=-1) < 0
+        f_now = force(s, s_r, f_r, turned)
+        s_r = jnp.where(reverse[..., None], s, s_r)
+        f_r = jnp.where(reverse[..., None], f_now, f_r)
+        turned = turned | reverse
+        s = s + step
+        # gross sliding: the displacement from the origin (turning point) is held at s* (2 s*)
+        d = jnp.where(turned[..., None], s - s_r, s)
+        reach = jnp.where(turned, 2.0 * slip, slip)
+        d = d * _shrink(reach, _norm(d))[..., None]
+        s = jnp.where(turned[..., None], s_r + d, d)
+        f = force(s, s_r, f_r, turned)
+        active = c.active[..., None]
+        zero = jnp.zeros_like(f)
+        out = jnp.concatenate([s, s_r, f_r, turned[..., None].astype(s.dtype)], axis=-1)
+        f = jnp.where(active, f, zero)
+        return TangentialForce(f, jnp.where(active, out, 0.0), jnp.zeros_like(limit), f, zero)

@@ -1,0 +1,131 @@
+"""Mindlin-Deresiewicz tangential law: the hysteresis loop under cyclic tangential displacement at constant N.
+
+Closed form (Johnson 1985, §7.4): loading T = mu N [1 - (1 - s/s*)^{3/2}], s* = 3 mu N / (16 G* a);
+unloading from (s_a, T_a): T = T_a - 2 mu N [1 - (1 - (s_a - s)/(2 s*))^{3/2}]; reloading symmetric.
+"""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+from helpers import random_cluster
+
+import jaxdem as jd
+from jaxdem import forces
+from jaxdem.contact import Contact
+from jaxdem.materials import PairMaterial
+
+E_STAR, G_STAR, MU, R_STAR, DELTA = 2.0e9, 8.0e8, 0.4, 5e-3, 2e-6
+N = 4.0 / 3.0 * E_STAR * np.sqrt(R_STAR) * DELTA**1.5
+A = np.sqrt(R_STAR * DELTA)
+S_STAR = 3 * MU * N / (16 * G_STAR * A)
+MAT = PairMaterial(jnp.asarray(E_STAR), jnp.asarray(G_STAR), jnp.asarray(MU), jnp.asarray(1.0))
+
+
+def closed_form_loop(path):
+    """T(s) along a path 0 -> +s_a -> -s_a -> +s_a ... (turning points where the path reverses)."""
+    f = lambda x: MU * N * (1 - (1 - np.minimum(x / S_STAR, 1.0)) ** 1.5)
+    out, turn_s, turn_t, sign = [], None, None, 1.0
+    for k, s in enumerate(path):
+        if k > 0 and turn_s is None and s < path[k - 1]:
+            turn_s, turn_t, sign = path[k - 1], out[-1], -1.0
+        elif k > 1 and turn_s is not None and np.sign(s - path[k - 1]) != sign:
+            turn_s, turn_t, sign = path[k - 1], out[-1], -sign
+        if turn_s is None:
+            out.append(f(s))
+        else:
+            out.append(turn_t + sign * 2 * f(abs(s - turn_s) / 2))
+    return np.array(out)
+
+
+def triangle(amplitude, cycles=1.25, per_quarter=1500):
+    quarter = np.linspace(0, amplitude, per_quarter + 1)[1:]
+    legs = [quarter, amplitude - 2 * np.linspace(0, amplitude, 2 * per_quarter + 1)[1:], -amplitude + 2 * np.linspace(0, amplitude, 2 * per_quarter + 1)[1:]]
+    path = np.concatenate([legs[0]] + [legs[1], legs[2]] * int(cycles) + ([legs[1][: per_quarter]] if cycles % 1 else []))
+    return np.concatenate([[0.0], path])
+
+
+def _drive(path, direction, model=jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz())):
+    """Evaluate the model along a prescribed tangential displacement path (constant overlap)."""
+    dim = len(direction)
+    n = np.zeros(dim)
+    n[-1] = 1.0
+    direction = jnp.asarray(direction) / np.linalg.norm(direction)
+    dt = 1.0
+    steps = jnp.diff(jnp.asarray(path))
+
+    def one(h, ds):
+        c = Contact(jnp.asarray(n), jnp.asarray(DELTA), ds / dt * direction, jnp.asarray(2 * R_STAR), jnp.asarray(R_STAR),
+                    jnp.asarray(1e-3), jnp.asarray(True))
+        out = model(c, MAT, h, dt)
+        return out.history, (jnp.sum(out.force * direction), out.normal_force)
+
+    h0 = jnp.zeros(model.history_width(dim))
+    return jax.jit(lambda s: jax.lax.scan(one, h0, s))(steps)[1]
+
+
+@pytest.mark.parametrize("amplitude", [0.6, 1.5])
+@pytest.mark.parametrize("direction", [(1.0, 0.0, 0.0), (1.0, -2.0, 0.0), (1.0, 0.0)])
+def test_hysteresis_loop_matches_closed_form(amplitude, direction):
+    path = triangle(amplitude * S_STAR)
+    ft, fn = _drive(path, direction)
+    np.testing.assert_allclose(np.asarray(fn), N, rtol=1e-12)
+    expected = closed_form_loop(path[1:])
+    # the force on i opposes its displacement; one increment of lag at the turning points
+    np.testing.assert_allclose(-np.asarray(ft), expected, atol=2e-3 * MU * N)
+    assert np.abs(np.asarray(ft)).max() <= MU * N * (1 + 1e-12)
+    if amplitude > 1:
+        assert np.abs(np.asarray(ft)).max() == pytest.approx(MU * N, rel=1e-9)  # gross sliding
+
+
+def test_initial_stiffness_is_mindlin_and_loop_dissipates():
+    path = triangle(0.6 * S_STAR, cycles=1.0)
+    ft = -np.asarray(_drive(path, (1.0, 0.0, 0.0))[0])
+    k0 = (ft[1] - ft[0]) / (path[2] - path[1])
+    assert k0 == pytest.approx(8 * G_STAR * A, rel=1e-3)
+    # area of the closed loop (second and third legs) is the energy dissipated by microslip, > 0
+    loop = slice(len(path) // 5, None)
+    area = np.trapezoid(ft[loop], path[1:][loop])
+    assert area > 0
+    assert area == pytest.approx(np.trapezoid(closed_form_loop(path[1:])[loop], path[1:][loop]), rel=5e-3)
+
+
+def test_md_in_a_cluster_obeys_newtons_third_law():
+    x, r, _ = random_cluster(60, 3, key=1, packing=0.35, inflate=1.1)
+    mats = jd.Materials.create(5e6, 0.3, 2500.0, friction=0.5, restitution=0.5)
+    rng = np.random.default_rng(2)
+    state = jd.State.create(x, r, mats, velocity=rng.normal(0, 0.05, x.shape), angular_velocity=rng.normal(0, 20.0, (60, 3)))
+    system = jd.System(jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz()), mats, jnp.asarray(1e-6))
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True), check=False)
+    sim, _ = jd.run(system, sim, 100)
+    assert sim.history.shape[-1] == 10
+    pc = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, 0.0)
+    f = np.asarray(pc.force)
+    idx = np.asarray(sim.neighbours.idx)
+    i, k = np.nonzero(np.abs(f).sum(-1) > 0)
+    j = idx[i, k]
+    assert len(i) > 10
+    np.testing.assert_allclose(f[i, k], -f[j, i - (i > j)], rtol=1e-9, atol=1e-12 * np.abs(f).max())
+
+
+def test_gradient_wrt_friction_matches_finite_differences():
+    path = triangle(0.8 * S_STAR, cycles=1.0, per_quarter=200)
+
+    def area(mu):
+        mat = MAT._replace(friction=mu)
+        model = jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz())
+        n = jnp.array([0.0, 0.0, 1.0])
+
+        def one(h, ds):
+            c = Contact(n, jnp.asarray(DELTA), ds * jnp.array([1.0, 0, 0]), jnp.asarray(2 * R_STAR), jnp.asarray(R_STAR), jnp.asarray(1e-3), jnp.asarray(True))
+            out = model(c, mat, h, 1.0)
+            return out.history, out.force[0] * ds
+
+        return jnp.sum(jax.lax.scan(one, jnp.zeros(10), jnp.diff(jnp.asarray(path)))[1])
+
+    f = jax.jit(area)
+    g = float(jax.grad(area)(jnp.asarray(MU)))
+    h = 1e-6
+    fd = (float(f(jnp.asarray(MU + h))) - float(f(jnp.asarray(MU - h)))) / (2 * h)
+    assert g != 0
+    assert g == pytest.approx(fd, rel=1e-5)
