@@ -69,3 +69,26 @@ def random_cluster(n, dim, key=0, polydispersity=1.0, packing=0.5, radius=1e-3, 
             raise RuntimeError("random_cluster: could not place a particle; lower the packing")
         x[i] = p
     return x, r * inflate, side
+
+
+def spinning_cluster(model, dim=3, n=60, key=3, steps=100):
+    """A random cluster of spinning particles (brute-force list) run ``steps`` steps with ``model``.
+
+    Returns the system, the initial SimState and the SimState after the run.
+    """
+    x, r, _ = random_cluster(n, dim, key=key, packing=0.5 if dim == 2 else 0.35, inflate=1.1)
+    mats = jd.Materials.create(5e6, 0.3, 2500.0, friction=0.5, restitution=0.5)
+    rng = np.random.default_rng(key)
+    state = jd.State.create(x, r, mats, velocity=rng.normal(0, 0.05, x.shape), angular_velocity=rng.normal(0, 20.0, (n, 1 if dim == 2 else 3)))
+    system = jd.System(model, mats, jnp.asarray(1e-6))
+    sim0 = jd.init(system, state, jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True), check=False)
+    return system, sim0, jd.run(system, sim0, steps)[0]
+
+
+def assert_pairs_opposite(values, idx, least=10):
+    """Per-slot values (N, K, d) of an AllPairs list are equal and opposite in the two rows of each pair."""
+    values, idx = np.asarray(values), np.asarray(idx)
+    i, k = np.nonzero(np.abs(values).sum(-1) > 0)
+    j = idx[i, k]
+    assert len(i) > least
+    np.testing.assert_allclose(values[i, k], -values[j, i - (i > j)], rtol=1e-9, atol=1e-12 * np.abs(values).max())

@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_cluster
+from helpers import assert_pairs_opposite, spinning_cluster
 
 import jaxdem as jd
 from jaxdem import forces
@@ -45,7 +45,10 @@ def triangle(amplitude, cycles=1.25, per_quarter=1500):
     return np.concatenate([[0.0], path])
 
 
-def _drive(path, direction, model=jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz())):
+MODEL = jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz())
+
+
+def _drive(path, direction, model=MODEL):
     """Evaluate the model along a prescribed tangential displacement path (constant overlap)."""
     dim = len(direction)
     n = np.zeros(dim)
@@ -91,21 +94,10 @@ def test_initial_stiffness_is_mindlin_and_loop_dissipates():
 
 
 def test_md_in_a_cluster_obeys_newtons_third_law():
-    x, r, _ = random_cluster(60, 3, key=1, packing=0.35, inflate=1.1)
-    mats = jd.Materials.create(5e6, 0.3, 2500.0, friction=0.5, restitution=0.5)
-    rng = np.random.default_rng(2)
-    state = jd.State.create(x, r, mats, velocity=rng.normal(0, 0.05, x.shape), angular_velocity=rng.normal(0, 20.0, (60, 3)))
-    system = jd.System(jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz()), mats, jnp.asarray(1e-6))
-    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True), check=False)
-    sim, _ = jd.run(system, sim, 100)
+    system, _, sim = spinning_cluster(jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz()), 3, key=1)
     assert sim.history.shape[-1] == 10
     pc = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, 0.0)
-    f = np.asarray(pc.force)
-    idx = np.asarray(sim.neighbours.idx)
-    i, k = np.nonzero(np.abs(f).sum(-1) > 0)
-    j = idx[i, k]
-    assert len(i) > 10
-    np.testing.assert_allclose(f[i, k], -f[j, i - (i > j)], rtol=1e-9, atol=1e-12 * np.abs(f).max())
+    assert_pairs_opposite(pc.force, sim.neighbours.idx)
 
 
 def test_gradient_wrt_friction_matches_finite_differences():
@@ -113,7 +105,7 @@ def test_gradient_wrt_friction_matches_finite_differences():
 
     def area(mu):
         mat = MAT._replace(friction=mu)
-        model = jd.ContactModel(jd.Hertz(), jd.MindlinDeresiewicz())
+        model = MODEL
         n = jnp.array([0.0, 0.0, 1.0])
 
         def one(h, ds):

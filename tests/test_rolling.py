@@ -9,7 +9,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import random_cluster
+from helpers import assert_pairs_opposite, spinning_cluster
 
 import jaxdem as jd
 from jaxdem import forces
@@ -173,13 +173,8 @@ def test_twisting_spring_holds_and_limits():
 @pytest.mark.parametrize("dim", [2, 3])
 def test_rolling_torques_conserve_angular_momentum(dim):
     """Rolling torques are pure couples: pair by pair opposite, total angular momentum conserved."""
-    x, r, _ = random_cluster(60, dim, key=3, packing=0.5 if dim == 2 else 0.35, inflate=1.1)
-    mats = jd.Materials.create(5e6, 0.3, 2500.0, friction=0.5, restitution=0.5)
-    rng = np.random.default_rng(0)
-    state = jd.State.create(x, r, mats, velocity=rng.normal(0, 0.05, x.shape), angular_velocity=rng.normal(0, 20.0, (60, 1 if dim == 2 else 3)))
     law = RollingSpring(0.2, twisting_friction=0.1) if dim == 3 else RollingSpring(0.2)
-    system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin(), law), mats, jnp.asarray(1e-6))
-    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True), check=False)
+    system, sim0, sim = spinning_cluster(jd.ContactModel(jd.Hertz(), jd.Mindlin(), law), dim, steps=200)
 
     def momentum(s):
         p, v = np.asarray(s.position), np.asarray(s.velocity)
@@ -187,17 +182,10 @@ def test_rolling_torques_conserve_angular_momentum(dim):
         orbital = np.cross(p, m * v) if dim == 3 else (p[:, 0] * m[:, 0] * v[:, 1] - p[:, 1] * m[:, 0] * v[:, 0])[:, None]
         return (orbital + np.asarray(s.inertia)[:, None] * np.asarray(s.angular_velocity)).sum(0)
 
-    l0 = momentum(sim.state)
-    sim, _ = jd.run(system, sim, 200)
     pc = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, 0.0)
-    tau = np.asarray(pc.rolling_torque)
-    idx = np.asarray(sim.neighbours.idx)
-    i, k = np.nonzero(np.abs(tau).sum(-1) > 0)
-    j = idx[i, k]
-    assert len(i) > 10
-    np.testing.assert_allclose(tau[i, k], -tau[j, i - (i > j)], rtol=1e-9, atol=1e-12 * np.abs(tau).max())
+    assert_pairs_opposite(pc.rolling_torque, sim.neighbours.idx)
     scale = np.abs(np.asarray(sim.state.inertia)[:, None] * np.asarray(sim.state.angular_velocity)).sum()
-    np.testing.assert_allclose(momentum(sim.state), l0, atol=1e-10 * scale)
+    np.testing.assert_allclose(momentum(sim.state), momentum(sim0.state), atol=1e-10 * scale)
 
 
 GRAD_CASES = {
