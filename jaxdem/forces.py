@@ -11,7 +11,7 @@ mirror contact).
 
 from __future__ import annotations
 
-from typing import NamedTuple
+from typing import Any, NamedTuple
 
 import jax.numpy as jnp
 from jax import Array
@@ -30,6 +30,7 @@ class Interactions(NamedTuple):
     particle: ContactOutput  # per slot, (N, K, ...)
     wall: ContactOutput | None  # per particle-wall pair, (N, W, ...)
     wall_force: Array | None  # (W, dim) force exerted by the particles on each wall
+    bonds: Any = None  # updated jaxdem.bonds.BondState, or None without bonds
 
 
 def branch_vectors(state: State, idx: Array) -> tuple[Array, Array, Array]:
@@ -81,11 +82,13 @@ def wall_contacts(system, state: State, wall_history: Array, dt) -> ContactOutpu
     return system.model(c, mat, wall_history, dt)
 
 
-def interactions(system, state: State, idx: Array, history: Array, wall_history: Array | None, dt) -> Interactions:
+def interactions(system, state: State, idx: Array, history: Array, wall_history: Array | None, dt, bonds=None) -> Interactions:
     """All forces and torques on the particles at ``state``.
 
     ``dt`` is the history increment: the step's dt, or 0 to evaluate forces
     without advancing the tangential springs (initialisation, measurement).
+    ``bonds`` is the :class:`~jaxdem.bonds.BondState` of a system with a bond
+    law (``System.bonds``); its forces are added after the contacts.
     """
     pc = particle_contacts(system, state, idx, history, dt)
     force = jnp.sum(pc.force, axis=1)
@@ -97,10 +100,15 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         torque = torque + jnp.sum(wc.torque, axis=1)
         wall_force = -jnp.sum(wc.force, axis=0)
         wall_history = wc.history
+    if bonds is not None and system.bonds is not None:
+        from .bonds import bond_forces
+
+        bonds, f_b, t_b = bond_forces(system.bonds, bonds, state, dt)
+        force, torque = force + f_b, torque + t_b
     if system.gravity is not None:
         force = force + state.mass[:, None] * system.gravity
     if system.applied_force is not None:
         force = force + system.applied_force
     if system.damping is not None:
         force, torque = system.damping(force, torque, state.velocity, state.angular_velocity, state.mass, state.inertia)
-    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force)
+    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force, bonds)

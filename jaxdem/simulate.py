@@ -62,6 +62,8 @@ class System:
       track_energy: accumulate the work of dashpots, sliding and boundaries.
       damping: :class:`~jaxdem.damping.LocalDamping`,
         :class:`~jaxdem.damping.ViscousDamping` or ``None`` (quasi-static runs).
+      bonds: :class:`~jaxdem.bonds.ParallelBond`, :class:`~jaxdem.bonds.ContactBond`
+        or ``None``; the bonded pairs and their state are the SimState's ``bonds``.
     """
 
     model: ContactModel
@@ -71,6 +73,7 @@ class System:
     applied_force: Array | None = None
     track_energy: bool = static_field(default=False)
     damping: Any = None
+    bonds: Any = None
 
 
 @pytree_dataclass
@@ -116,14 +119,27 @@ class SimState:
     error: Array  # int32 bit set of jaxdem.errors codes
     error_step: Array  # first step at which an error bit was set (-1: none)
     search: nl.NeighbourSearch | None = static_field(default=None)  # host-side builder, for reallocation
+    bonds: Any = None  # jaxdem.bonds.BondState (bonded pairs and their forces), or None
 
 
-def init(system: System, state: State, search: nl.NeighbourSearch | None = None, check: bool = True) -> SimState:
+def init(system: System, state: State, search: nl.NeighbourSearch | None = None, check: bool = True, bonds=None) -> SimState:
     """Allocate the neighbour list and contact history and evaluate the initial forces.
 
     Validates the state and refuses a dt above the stable limit
     (:func:`jaxdem.timestep.check_step`); reports initial overlaps in the log.
+    ``bonds`` (a :class:`~jaxdem.bonds.BondState`) goes with a ``System.bonds`` law.
     """
+    if (bonds is None) != (system.bonds is None):
+        raise ValueError("bonds: pass init(..., bonds=BondState.create(pairs, dim)) exactly when System.bonds is a bond law")
+    if bonds is not None:
+        if not system.model.needs_rotation:
+            raise ValueError("bonds need a contact model that integrates rotation (give it a tangential or rolling law)")
+        if system.track_energy:
+            raise ValueError("track_energy=True is not supported yet with bonds (the bond springs are not booked in the energy ledger)")
+        if bonds.count and (int(np.max(np.asarray(bonds.pairs))) >= state.count or int(np.min(np.asarray(bonds.pairs))) < 0):
+            raise ValueError(f"bonds.pairs must index particles in [0, {state.count})")
+        if check:
+            system.bonds.validate()
     if system.applied_force is not None and jnp.shape(system.applied_force) != state.position.shape:
         raise ValueError(f"System.applied_force must have the shape of the positions {state.position.shape}; got {jnp.shape(system.applied_force)}")
     if system.gravity is not None and jnp.shape(system.gravity) != (state.dim,):
@@ -155,7 +171,7 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     sim = SimState(
         state, nbrs, history, wall_history, None, jnp.zeros((), state.position.dtype), jnp.zeros((), jnp.int32),
         Ledger.zero(state.position.dtype) if system.track_energy else None, jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
-        search,
+        search, bonds,
     )
     return _refresh(system, sim)
 
@@ -163,7 +179,7 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
 @jax.jit
 def _refresh(system: System, sim: SimState) -> SimState:
     """Recompute forces at the current state without advancing the history."""
-    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, sim.bonds)
     state = sim.state.replace(force=inter.force, torque=_torque(system, sim.state, inter))
     return sim.replace(state=state, wall_force=inter.wall_force)
 
@@ -188,7 +204,7 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     else:
         reach = sim.search.cutoff + sim.search.skin
         nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin)
-    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt)
+    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt, sim.bonds)
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
     ledger = sim.ledger
@@ -198,7 +214,7 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     first = (sim.error == 0) & (error != 0)
     return SimState(
         state, nbrs, inter.history, inter.wall_history, inter.wall_force, sim.time + dt, sim.step + 1, ledger,
-        sim.error | error, jnp.where(first, sim.step + 1, sim.error_step), sim.search,
+        sim.error | error, jnp.where(first, sim.step + 1, sim.error_step), sim.search, inter.bonds,
     ), inter
 
 
