@@ -92,3 +92,16 @@ def assert_pairs_opposite(values, idx, least=10):
     j = idx[i, k]
     assert len(i) > least
     np.testing.assert_allclose(values[i, k], -values[j, i - (i > j)], rtol=1e-9, atol=1e-12 * np.abs(values).max())
+
+
+def assert_grad_matches_fd(fn, p0, rel=1e-5, step=1e-6):
+    """jax.grad of the scalar ``fn`` at ``p0`` equals the central difference with step ``step * p0`` (and is non-zero)."""
+    import jax
+
+    f = jax.jit(fn)
+    g = float(jax.grad(fn)(jnp.asarray(p0)))
+    h = step * p0
+    fd = (float(f(jnp.asarray(p0 + h))) - float(f(jnp.asarray(p0 - h)))) / (2 * h)
+    assert g != 0.0
+    np.testing.assert_allclose(g, fd, rtol=rel)
+    return g

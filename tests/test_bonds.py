@@ -1,9 +1,9 @@
 """Bonds (jaxdem.bonds): a bonded beam against beam theory, breakage at the set strengths, agglomerates."""
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_grad_matches_fd
 
 import jaxdem as jd
 from jaxdem import bonds as jb
@@ -15,7 +15,10 @@ D = 2 * R * (1 + 1e-4)  # centre spacing: the spheres do not touch, only the bon
 A, I = np.pi * R**2, np.pi * R**4 / 4
 
 
-def _chain(n, dim=3, law=None, load=None, driven_velocity=None, dt=2e-6, damping=jd.LocalDamping(0.7)):
+LOCAL = jd.LocalDamping(0.7)
+
+
+def _chain(n, dim=3, law=None, load=None, driven_velocity=None, dt=2e-6, damping=LOCAL):
     mats = jd.Materials.create(1e8, 0.3, RHO, friction=0.5, restitution=0.5)
     x = np.zeros((n, dim))
     x[:, 0] = D * np.arange(n)
@@ -126,16 +129,11 @@ def test_agglomerate_lattice_and_bonds():
 def test_gradient_wrt_bond_stiffness_matches_finite_differences():
     system, sim = _chain(3, 3, load=np.array([1e-3, 1e-3, 0.0]), damping=None)
 
-    @jax.jit
     def tip(kn):
         s = jd.rollout(system.replace(bonds=system.bonds.replace(normal_stiffness=kn)), sim, 60)
         return jnp.sum(s.state.position[-1] ** 2) * 1e6
 
-    g = float(jax.grad(tip)(jnp.asarray(KN)))
-    h = 1e-6 * KN
-    fd = (float(tip(jnp.asarray(KN + h))) - float(tip(jnp.asarray(KN - h)))) / (2 * h)
-    assert g != 0
-    assert g == pytest.approx(fd, rel=1e-5)
+    assert_grad_matches_fd(tip, KN)
 
 
 def test_bad_bond_input_raises():

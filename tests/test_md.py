@@ -8,7 +8,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import assert_pairs_opposite, spinning_cluster
+from helpers import assert_grad_matches_fd, assert_pairs_opposite, spinning_cluster
 
 import jaxdem as jd
 from jaxdem import forces
@@ -115,9 +115,4 @@ def test_gradient_wrt_friction_matches_finite_differences():
 
         return jnp.sum(jax.lax.scan(one, jnp.zeros(10), jnp.diff(jnp.asarray(path)))[1])
 
-    f = jax.jit(area)
-    g = float(jax.grad(area)(jnp.asarray(MU)))
-    h = 1e-6
-    fd = (float(f(jnp.asarray(MU + h))) - float(f(jnp.asarray(MU - h)))) / (2 * h)
-    assert g != 0
-    assert g == pytest.approx(fd, rel=1e-5)
+    assert_grad_matches_fd(area, MU)

@@ -5,11 +5,10 @@ torque M = mu_r R m g decelerates at a = M a_c / (I + m a_c^2) (a_c = R - delta
 the arm to the contact point; 5/7 mu_r g for a_c = R) and stops at v_0 / a.
 """
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
-from helpers import assert_pairs_opposite, spinning_cluster
+from helpers import assert_grad_matches_fd, assert_pairs_opposite, spinning_cluster
 
 import jaxdem as jd
 from jaxdem import forces
@@ -204,16 +203,11 @@ def test_gradient_matches_finite_differences(name):
     make, p0 = GRAD_CASES[name]
     system, sim = _sphere_on_plane(make(p0), v0=0.05, twist=5.0, spin=0.5)
 
-    @jax.jit
     def final(p):
         s = jd.rollout(system.replace(model=system.model.replace(rolling=make(p))), sim, 150)
         return jnp.sum(s.state.position[0] * 1e3) + jnp.sum(s.state.angular_velocity[0])
 
-    g = float(jax.grad(final)(jnp.asarray(p0)))
-    h = 1e-6 * p0
-    fd = (float(final(jnp.asarray(p0 + h))) - float(final(jnp.asarray(p0 - h)))) / (2 * h)
-    assert g != 0.0
-    assert g == pytest.approx(fd, rel=1e-5)
+    assert_grad_matches_fd(final, p0)
 
 
 def test_bad_parameters_and_energy_tracking_raise():

@@ -4,6 +4,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import assert_grad_matches_fd
 
 import jaxdem as jd
 
@@ -99,16 +100,11 @@ def test_gradient_of_rebound_speed_wrt_yield_pressure():
     speed = 5 * v_y
     system, sim, n = _wall_impact(speed, steps_per_contact=400)
 
-    @jax.jit
     def rebound(p_y):
         s = jd.rollout(system.replace(model=jd.ContactModel(jd.Thornton(p_y))), sim, n)
         return s.state.velocity[0, 2]
 
-    g = float(jax.grad(rebound)(jnp.asarray(P_Y)))
-    h = 1e-5 * P_Y
-    fd = (float(rebound(jnp.asarray(P_Y + h))) - float(rebound(jnp.asarray(P_Y - h)))) / (2 * h)
-    assert g > 0  # a harder material rebounds faster
-    assert g == pytest.approx(fd, rel=1e-4)
+    assert assert_grad_matches_fd(rebound, P_Y, rel=1e-4, step=1e-5) > 0  # a harder material rebounds faster
 
 
 def test_bad_yield_pressure_raises():
