@@ -182,20 +182,36 @@ class MaterialsConfig(_Section):
         return self
 
 
-class ContactConfig(_Section):
-    """Contact model: ``normal`` x ``tangential`` (see jaxdem.contact)."""
+NonNegative = Annotated[float, Field(ge=0)]
 
-    normal: Literal["hertz", "linear"] = "hertz"
-    tangential: Literal["mindlin", "linear", "none"] = "mindlin"
+
+class ContactConfig(_Section):
+    """Contact model: ``normal`` x ``tangential`` x ``rolling`` (see jaxdem.contact, docs/contact_physics.md)."""
+
+    normal: Literal["hertz", "linear", "thornton"] = "hertz"
+    tangential: Literal["mindlin", "linear", "mindlin_deresiewicz", "none"] = "mindlin"
     stiffness: Positive | None = None  # N/m, linear normal spring (required with normal = "linear")
     stiffness_ratio: Positive = 2.0 / 7.0  # k_t / k_n for the linear tangential spring
     clip_tensile: bool = False  # Hertz end-of-contact rule: true clips the total normal force at zero (raises e; docs/design.md)
     tangential_damping: bool = True
+    yield_pressure: Positive | None = None  # Pa, Thornton limiting contact pressure p_y (required with normal = "thornton")
+    rolling: Literal["none", "constant", "spring", "jiang"] = "none"  # rolling resistance: constant torque, Iwashita-Oda spring, Jiang
+    rolling_friction: NonNegative = 0.0  # mu_r (constant, spring): |M_r| <= mu_r R* |F_n|
+    rolling_stiffness_ratio: Positive | None = None  # beta in k_r = beta k_n R*^2 (spring; default 2.25 mu_r^2)
+    rolling_damping: NonNegative = 0.0  # rolling damping ratio zeta_r (spring, jiang)
+    shape_factor: Positive | None = None  # Jiang et al. contact width over the common radius (required with rolling = "jiang")
+    twisting_friction: NonNegative | None = None  # mu_w, twisting resistance in 3D (constant, spring, jiang); none by default
 
     @model_validator(mode="after")
     def _linear_needs_stiffness(self):
         if self.normal == "linear" and self.stiffness is None:
             raise ValueError("stiffness: required with normal = 'linear' (the spring stiffness, N/m)")
+        if self.normal == "thornton" and self.yield_pressure is None:
+            raise ValueError("yield_pressure: required with normal = 'thornton' (the limiting contact pressure, Pa)")
+        if self.rolling == "jiang" and self.shape_factor is None:
+            raise ValueError("shape_factor: required with rolling = 'jiang' (contact width / common radius, > 0)")
+        if self.rolling == "none" and (self.rolling_friction or self.twisting_friction is not None):
+            raise ValueError("rolling_friction, twisting_friction: set rolling = 'constant', 'spring' or 'jiang' to use them")
         return self
 
 
@@ -566,18 +582,35 @@ def _walls(cfg: RunConfig, settle_box):
 
 def _model(c: ContactConfig):
     from .contact import (
+        ConstantTorque,
         ContactModel,
         Hertz,
+        Jiang,
         LinearCoulomb,
         LinearSpringDashpot,
         Mindlin,
+        MindlinDeresiewicz,
+        RollingSpring,
+        Thornton,
     )
 
-    normal = Hertz(clip_tensile=c.clip_tensile) if c.normal == "hertz" else LinearSpringDashpot(c.stiffness)
+    import jax.numpy as jnp
+
+    def leaf(value):  # law parameters are array leaves (cast with the scene's dtype)
+        return None if value is None else jnp.asarray(value, float)
+
+    normal = {"hertz": lambda: Hertz(clip_tensile=c.clip_tensile), "linear": lambda: LinearSpringDashpot(c.stiffness),
+              "thornton": lambda: Thornton(leaf(c.yield_pressure))}[c.normal]()
     tangential = {"mindlin": lambda: Mindlin(damped=c.tangential_damping),
                   "linear": lambda: LinearCoulomb(c.stiffness_ratio, damped=c.tangential_damping),
+                  "mindlin_deresiewicz": MindlinDeresiewicz,
                   "none": lambda: None}[c.tangential]()
-    return ContactModel(normal, tangential)
+    rolling = {"none": lambda: None,
+               "constant": lambda: ConstantTorque(leaf(c.rolling_friction), leaf(c.twisting_friction)),
+               "spring": lambda: RollingSpring(leaf(c.rolling_friction), leaf(c.rolling_stiffness_ratio), leaf(c.rolling_damping),
+                                               leaf(c.twisting_friction)),
+               "jiang": lambda: Jiang(leaf(c.shape_factor), leaf(c.rolling_damping), leaf(c.twisting_friction))}[c.rolling]()
+    return ContactModel(normal, tangential, rolling)
 
 
 def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
