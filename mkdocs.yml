@@ -16,6 +16,7 @@ nav:
   - Physics and design:
       - Design and modelling decisions: design.md
       - Extending (new contact laws): extending.md
+      - "Contact physics: rolling, Mindlin-Deresiewicz, Thornton, bonds": contact_physics.md
   - Accuracy: accuracy.md
   - Performance:
       - Settle benchmark against LIGGGHTS: performance.md
