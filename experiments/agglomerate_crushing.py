@@ -81,7 +81,7 @@ def plot(res, path):
 
 def main():
     parser = argparse.ArgumentParser()
-    parser.add_argument("--radius", type=float, default=4.0)
+    parser.add_argument("--radius", type=float, default=6.0)
     parser.add_argument("--speed", type=float, default=0.1)
     args = parser.parse_args()
     t0 = time.time()
