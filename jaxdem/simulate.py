@@ -62,6 +62,8 @@ class System:
       track_energy: accumulate the work of dashpots, sliding and boundaries.
       damping: :class:`~jaxdem.damping.LocalDamping`,
         :class:`~jaxdem.damping.ViscousDamping` or ``None`` (quasi-static runs).
+      bonds: :class:`~jaxdem.bonds.ParallelBond`, :class:`~jaxdem.bonds.ContactBond`
+        or ``None``; the bonded pairs and their state are the SimState's ``bonds``.
     """
 
     model: ContactModel
@@ -71,6 +73,7 @@ class System:
     applied_force: Array | None = None
     track_energy: bool = static_field(default=False)
     damping: Any = None
+    bonds: Any = None
 
 
 @pytree_dataclass
@@ -107,8 +110,8 @@ class SimState:
 
     state: State
     neighbours: Any  # jax_md.partition.NeighborList or neighbours.AllPairs
-    history: Array  # (N, K, dim) tangential history per neighbour slot
-    wall_history: Array | None  # (N, W, dim)
+    history: Array  # (N, K, H) contact history per neighbour slot (H = model.history_width(dim), dim for Hertz-Mindlin)
+    wall_history: Array | None  # (N, W, H)
     wall_force: Array | None  # (W, dim) force of the particles on each wall
     time: Array
     step: Array
@@ -116,14 +119,27 @@ class SimState:
     error: Array  # int32 bit set of jaxdem.errors codes
     error_step: Array  # first step at which an error bit was set (-1: none)
     search: nl.NeighbourSearch | None = static_field(default=None)  # host-side builder, for reallocation
+    bonds: Any = None  # jaxdem.bonds.BondState (bonded pairs and their forces), or None
 
 
-def init(system: System, state: State, search: nl.NeighbourSearch | None = None, check: bool = True) -> SimState:
+def init(system: System, state: State, search: nl.NeighbourSearch | None = None, check: bool = True, bonds=None) -> SimState:
     """Allocate the neighbour list and contact history and evaluate the initial forces.
 
     Validates the state and refuses a dt above the stable limit
     (:func:`jaxdem.timestep.check_step`); reports initial overlaps in the log.
+    ``bonds`` (a :class:`~jaxdem.bonds.BondState`) goes with a ``System.bonds`` law.
     """
+    if (bonds is None) != (system.bonds is None):
+        raise ValueError("bonds: pass init(..., bonds=BondState.create(pairs, dim)) exactly when System.bonds is a bond law")
+    if bonds is not None:
+        if not system.model.needs_rotation:
+            raise ValueError("bonds need a contact model that integrates rotation (give it a tangential or rolling law)")
+        if system.track_energy:
+            raise ValueError("track_energy=True is not supported yet with bonds (the bond springs are not booked in the energy ledger)")
+        if bonds.count and (int(np.max(np.asarray(bonds.pairs))) >= state.count or int(np.min(np.asarray(bonds.pairs))) < 0):
+            raise ValueError(f"bonds.pairs must index particles in [0, {state.count})")
+        if check:
+            system.bonds.validate()
     if system.applied_force is not None and jnp.shape(system.applied_force) != state.position.shape:
         raise ValueError(f"System.applied_force must have the shape of the positions {state.position.shape}; got {jnp.shape(system.applied_force)}")
     if system.gravity is not None and jnp.shape(system.gravity) != (state.dim,):
@@ -131,7 +147,12 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     damping_validate(system.damping)
     if system.track_energy and (system.damping is not None or state.cell is not None):
         raise ValueError("track_energy=True cannot be combined with System.damping or a periodic State.cell (their work is not booked)")
+    if system.track_energy and not system.model.is_core(state.dim):
+        laws = ", ".join(type(law).__name__ for law in system.model.laws)
+        raise ValueError(f"track_energy=True is not supported yet for this contact model ({laws}): the energy ledger books only "
+                         "Hertz/linear normal and Mindlin/linear-Coulomb tangential laws, not rolling torques or hysteretic laws")
     if check:
+        system.model.validate()
         state.validate()
         system.materials.validate()
         check_step(float(system.dt), system, state)
@@ -144,12 +165,13 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         raise ValueError("the NeighbourSearch must be built with cell=state.cell for a periodic state (and without one otherwise)")
     nbrs = search.allocate(state.position, cell=state.cell)
     dim = state.dim
-    history = jnp.zeros(nbrs.idx.shape + (dim,), state.position.dtype)
-    wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, dim), state.position.dtype)
+    width = system.model.history_width(dim)  # dim for Hertz/linear x Mindlin/Coulomb (contact.model)
+    history = jnp.zeros(nbrs.idx.shape + (width,), state.position.dtype)
+    wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, width), state.position.dtype)
     sim = SimState(
         state, nbrs, history, wall_history, None, jnp.zeros((), state.position.dtype), jnp.zeros((), jnp.int32),
         Ledger.zero(state.position.dtype) if system.track_energy else None, jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
-        search,
+        search, bonds,
     )
     return _refresh(system, sim)
 
@@ -157,7 +179,7 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
 @jax.jit
 def _refresh(system: System, sim: SimState) -> SimState:
     """Recompute forces at the current state without advancing the history."""
-    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, sim.bonds)
     state = sim.state.replace(force=inter.force, torque=_torque(system, sim.state, inter))
     return sim.replace(state=state, wall_force=inter.wall_force)
 
@@ -182,7 +204,7 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     else:
         reach = sim.search.cutoff + sim.search.skin
         nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin)
-    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt)
+    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt, sim.bonds)
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
     ledger = sim.ledger
@@ -192,7 +214,7 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     first = (sim.error == 0) & (error != 0)
     return SimState(
         state, nbrs, inter.history, inter.wall_history, inter.wall_force, sim.time + dt, sim.step + 1, ledger,
-        sim.error | error, jnp.where(first, sim.step + 1, sim.error_step), sim.search,
+        sim.error | error, jnp.where(first, sim.step + 1, sim.error_step), sim.search, inter.bonds,
     ), inter
 
 
