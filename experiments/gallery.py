@@ -99,7 +99,7 @@ def simulate():
     x, r, side = random_gas(N, 0.45)
     mats = materials(0.1)
     walls = jd.box_walls([0.0, 0.0], [side, side], material=1)
-    state = jd.State.create(x, r, mats, walls=walls)
+    state = jd.State.create(x, r, mats, walls=walls, orientation=True)  # accumulated rotation, for the rotation picture
     model = jd.ContactModel(jd.Hertz(), jd.Mindlin())
     system = jd.System(model, mats, jnp.asarray(1.0))
     dt = 0.5 * jd.stable_step(system, state)
@@ -132,7 +132,7 @@ def simulate():
     segments = round(AXIAL_STRAIN / 0.01)
     per_segment = RECORDS // segments
     steps = round(0.01 / STRAIN_RATE / dt / per_segment) * per_segment
-    record = ("position", "velocity", "angular_velocity", "contacts", "wall_force", "wall_position")
+    record = ("position", "velocity", "angular_velocity", "orientation", "contacts", "wall_force", "wall_position")
     sim0 = sim
     t1 = time.perf_counter()
     parts = []
@@ -149,6 +149,7 @@ def simulate():
     # the frame before loading, as the reference of displacements and strains
     ds["reference_position"] = (("particle", "spatial"), np.asarray(sim0.state.position))
     ds["reference_position"].attrs["units"] = "m"
+    ds["reference_orientation"] = (("particle", "rotation"), np.asarray(sim0.state.orientation))
     io.write(ds, RESULTS)
     print("loaded:", json.dumps(log), flush=True)
 
@@ -188,10 +189,14 @@ def draw():
     dl = da.delaunay_strain(f, reference=ref, particles=~co.rattler.values[0])  # rattlers left out (O'Sullivan §9.5.3)
     po = da.porosity(f, bins=(6, 6))
     disp = f.position[last] - ref
-    spin = f.angular_velocity[last, :, 0]
-    out["particles_rotation"] = plot.particles(f.position[last], f.radius, color=spin, cmap="coolwarm",
-                                               label="angular velocity [rad/s]", symmetric=True,
-                                               path=PICTURES / "particles_rotation.png", title="particle spin at 8 % axial strain")
+    if "orientation" in ds:  # rotation accumulated since loading began (O'Sullivan Fig. 8.x: rotations in a shear band)
+        rotated = ds["orientation"].values[last] - ds["reference_orientation"].values
+        out["particles_rotation"] = plot.rotations(f.position[last], f.radius, rotated, path=PICTURES / "particles_rotation.png",
+                                                   title="particle rotation since loading began (8 % axial strain)")
+    else:  # a results file from before orientations were tracked
+        out["particles_rotation"] = plot.particles(f.position[last], f.radius, color=f.angular_velocity[last, :, 0], cmap="coolwarm",
+                                                   label="angular velocity [rad/s]", symmetric=True,
+                                                   path=PICTURES / "particles_rotation.png", title="particle spin at 8 % axial strain")
     out["particles_displacement"] = plot.particles(f.position[last], f.radius, color=np.linalg.norm(disp, axis=1) * 1e3,
                                                    label="|displacement| [mm]", path=PICTURES / "particles_displacement.png",
                                                    title="displacement magnitude")

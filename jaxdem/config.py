@@ -241,7 +241,8 @@ class TimeConfig(_Section):
         return self
 
 
-RecordField = Literal["position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts"]
+RecordField = Literal["position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts",
+                      "orientation"]
 
 
 class RecordConfig(_Section):
@@ -612,7 +613,8 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
         raise ConfigError(f"gravity: needs {dim} components for {dim}D particles; got {cfg.gravity}")
     try:
         state = State.create(p["position"], p["radius"], mats, material=p.get("material", 0), velocity=p.get("velocity"),
-                             angular_velocity=p.get("angular_velocity"), walls=walls, thickness=p.get("thickness"))
+                             angular_velocity=p.get("angular_velocity"), walls=walls, thickness=p.get("thickness"),
+                             orientation="orientation" in cfg.record.fields)
     except ValueError as exc:
         raise ConfigError(f"particles: {exc}") from None
     model = _model(cfg.contact)

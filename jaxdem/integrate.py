@@ -5,7 +5,10 @@
     v(t + dt)   = v(t + dt/2) + dt/2 F(t + dt)/m  (half kick)
 
 and the same for the angular velocity of a sphere (w += dt/2 T/I; spheres
-and disks need no orientation). Forces that depend on velocity (dashpots)
+and disks need no orientation for their dynamics). When the state tracks an
+orientation, the drift also advances it with the half-step spin: theta += dt w
+in 2D, q <- exp(dt w/2) q in 3D (exact for a spin constant over the step;
+:func:`jaxdem.quaternion.integrate`). Forces that depend on velocity (dashpots)
 are evaluated with the half-step velocity, as in LIGGGHTS ``nve/sphere``.
 The scheme is second-order accurate and symplectic without damping; it is
 the book's central-difference (leapfrog) scheme written at whole steps.
@@ -18,8 +21,16 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
+from . import quaternion
 from .cell import drift as periodic_drift
 from .state import State
+
+
+def advance_orientation(orientation, angular_velocity, dt):
+    """theta + dt w (2D, (N, 1)) or exp(dt w / 2) q renormalised (3D, (N, 4))."""
+    if orientation.shape[-1] == 1:
+        return orientation + dt * angular_velocity
+    return quaternion.integrate(orientation, angular_velocity, dt)
 
 
 def half_kick(state: State, dt, rotation: bool) -> State:
@@ -35,8 +46,11 @@ def drift(state: State, dt, rotation: bool) -> State:
     del rotation  # spheres need no orientation
     if state.cell is not None:  # fluctuating velocity + affine motion of the cell (jaxdem.cell)
         position, cell = periodic_drift(state.position, state.velocity, state.cell, dt)
-        return state.replace(position=position, cell=cell)
+        orientation = None if state.orientation is None else advance_orientation(state.orientation, state.angular_velocity, dt)
+        return state.replace(position=position, cell=cell, orientation=orientation)
     state = state.replace(position=state.position + dt * state.velocity)
+    if state.orientation is not None:
+        state = state.replace(orientation=advance_orientation(state.orientation, state.angular_velocity, dt))
     if state.walls is not None:
         state = state.replace(walls=state.walls.replace(point=state.walls.point + dt * state.walls.velocity))
     return state

@@ -48,8 +48,10 @@ def _units(name: str) -> str | None:
     return UNITS.get(name, "J" if name.startswith("energy_") else None)
 
 
-def _dims(name: str, ndim: int) -> tuple[str, ...]:
-    """netCDF dimensions of a recorded field (leading ``time`` axis included)."""
+def _dims(name: str, ndim: int, last: int | None = None) -> tuple[str, ...]:
+    """netCDF dimensions of a recorded field (leading ``time`` axis included; ``last``: its last axis' length)."""
+    if name == "orientation":  # 2D: the angle about z (the 'rotation' axis); 3D: a quaternion (w, x, y, z)
+        return ("time", "particle", "rotation" if last == 1 else "quaternion")
     if name in ("position", "velocity", "force"):
         return ("time", "particle", "spatial")
     if name in ("angular_velocity", "torque"):
@@ -97,8 +99,11 @@ def to_dataset(traj, state, attrs: dict | None = None) -> xr.Dataset:
     data.update({name: (("wall", "spatial"), value) for name, value in _wall_geometry(state).items()})
     for name, value in traj.fields.items():
         value = np.asarray(value)
-        data[name] = (_dims(name, value.ndim), value)
-    ds = xr.Dataset(data, coords={"time": np.asarray(traj.time), "step": ("time", np.asarray(traj.step)), "spatial": spatial, "rotation": rotation})
+        data[name] = (_dims(name, value.ndim, value.shape[-1]), value)
+    coords = {"time": np.asarray(traj.time), "step": ("time", np.asarray(traj.step)), "spatial": spatial, "rotation": rotation}
+    if "quaternion" in sum((d for d, _ in data.values()), ()):
+        coords["quaternion"] = ["w", "x", "y", "z"]
+    ds = xr.Dataset(data, coords=coords)
     for name in ds.variables:
         unit = _units(str(name))
         if unit:
@@ -245,8 +250,11 @@ class ResultsWriter:
                 var = f.create_variable(name, ("wall", "spatial"), data=value)
                 if _units(name):
                     var.attrs["units"] = _units(name)
+            if "orientation" in chunk.fields and p["dim"] == 3:
+                f.dimensions["quaternion"] = 4
+                f.create_variable("quaternion", ("quaternion",), data=np.array(["w", "x", "y", "z"], dtype=object), dtype=h5py.string_dtype())
             for name, value in chunk.fields.items():
-                dims = _dims(name, value.ndim)
+                dims = _dims(name, value.ndim, value.shape[-1])
                 for k, d in enumerate(dims[1:], 1):
                     if d not in f.dimensions:
                         f.dimensions[d] = value.shape[k]

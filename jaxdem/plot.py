@@ -7,7 +7,7 @@ as their circles of intersection in the two other coordinates.
 
 * :func:`snapshot` side view of a 3D state (the CLI picture);
 * :func:`particles` particles coloured by any per-particle field (rotation,
-  displacement, stress ...);
+  displacement, stress ...); :func:`rotations` by the accumulated rotation;
 * :func:`vectors` displacement or velocity arrows;
 * :func:`force_network` contact-force chains, line width proportional to the
   normal force, strong network (f_n > mean) dark, weak network light;
@@ -150,6 +150,31 @@ def particles(position, radius, color=None, path=None, ax=None, cmap="viridis", 
         fig.colorbar(patches, ax=ax, label=label, shrink=0.8)
     _axes_labels(ax, keep, title)
     return _finish(fig, ax, own, path)
+
+
+def rotations(position, radius, orientation, path=None, ax=None, title: str = "", axis: int | None = None, at: float | None = None,
+              degrees: bool = True):
+    """Particles coloured by their accumulated rotation (O'Sullivan 2011 ch. 8: rotations in a shear band).
+
+    Args:
+      orientation: (N, 1) angles theta [rad] (2D; drawn signed, counter-clockwise
+        positive, on a symmetric scale) or (N, 4) quaternions (3D; drawn as the
+        angle of the net rotation, :func:`jaxdem.state.rotation_angle`), as
+        recorded with ``record=("orientation", ...)`` from a
+        ``State.create(..., orientation=True)``.
+      degrees: label and colour in degrees (else radians).
+    """
+    from .state import rotation_angle
+
+    orientation = np.asarray(orientation)
+    angle = np.asarray(rotation_angle(orientation))
+    if degrees:
+        angle = np.degrees(angle)
+    unit = "deg" if degrees else "rad"
+    signed = orientation.shape[-1] == 1
+    label = f"rotation [{unit}]" if signed else f"rotation angle [{unit}]"
+    return particles(position, radius, color=angle, path=path, ax=ax, cmap="coolwarm" if signed else "viridis", label=label, title=title,
+                     symmetric=signed, axis=axis, at=at)
 
 
 def vectors(position, vector, radius, path=None, ax=None, title: str = "", label: str = "", scale_units: float = 1.0,

@@ -293,7 +293,7 @@ def _observe(system: System, sim: SimState, fields: tuple[str, ...]) -> dict:
     return out
 
 
-RECORDABLE = ("position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts")
+RECORDABLE = ("position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts", "orientation")
 
 
 @partial(jax.jit, static_argnames=("n_records", "every", "fields"))
@@ -387,6 +387,8 @@ def run(
     unknown = [f for f in fields if f not in RECORDABLE]
     if unknown:
         raise ValueError(f"record: unknown field(s) {unknown}; allowed: {list(RECORDABLE)}")
+    if "orientation" in fields and sim.state.orientation is None:
+        raise ValueError("record: 'orientation' needs a State that tracks it (State.create(..., orientation=True))")
     if n_steps < 0:
         raise ValueError(f"n_steps must be >= 0; got {n_steps}")
     every = int(record_every or n_steps or 1)

@@ -22,11 +22,29 @@ from ._pytree import pytree_dataclass
 from ._validate import require, require_finite
 from .cell import Cell
 from .materials import Materials
+from .quaternion import angle
 
 
 def rotation_dim(dim: int) -> int:
     """Number of angular-velocity components: 1 for disks, 3 for spheres."""
     return 1 if dim == 2 else 3
+
+
+def initial_orientation(n: int, dim: int) -> Array:
+    """No rotation yet: (n, 1) zero angles in 2D, (n, 4) identity quaternions in 3D."""
+    if dim == 2:
+        return jnp.zeros((n, 1))
+    return jnp.tile(jnp.asarray([1.0, 0.0, 0.0, 0.0]), (n, 1))
+
+
+def rotation_angle(orientation) -> Array:
+    """The accumulated rotation angle of each particle [rad], (N,).
+
+    2D: the signed angle theta (unbounded: turns accumulate). 3D: the angle of
+    the net rotation, 2 atan2(|q_xyz|, q_w) in [0, 2 pi] (:func:`jaxdem.quaternion.angle`).
+    """
+    orientation = jnp.asarray(orientation)
+    return orientation[..., 0] if orientation.shape[-1] == 1 else angle(orientation)
 
 
 @pytree_dataclass
@@ -103,6 +121,11 @@ class State:
       cell: periodic :class:`~jaxdem.cell.Cell`, or ``None`` for free space.
         With a cell, ``position`` is kept wrapped into it and ``velocity`` is
         the velocity relative to the cell's homogeneous flow.
+      orientation: accumulated rotation, or ``None`` (the default: not
+        tracked, nothing compiled). 2D: (N, 1) angle theta [rad], theta += dt w;
+        3D: (N, 4) unit quaternion (w, x, y, z), q <- exp(dt w / 2) q each step
+        (:mod:`jaxdem.quaternion`). Spheres need no orientation for their
+        dynamics; it is recorded to show particle rotations (O'Sullivan ch. 8).
     """
 
     position: Array
@@ -117,6 +140,7 @@ class State:
     driven: Array
     walls: Planes | None = None
     cell: Cell | None = None
+    orientation: Array | None = None
 
     @property
     def dim(self) -> int:
@@ -139,8 +163,13 @@ class State:
         walls: Planes | None = None,
         thickness: float | None = None,
         cell: Cell | None = None,
+        orientation: bool = False,
     ) -> "State":
-        """Particles with masses and inertias derived from the material density."""
+        """Particles with masses and inertias derived from the material density.
+
+        ``orientation=True`` tracks each particle's accumulated rotation
+        (starting from zero / the identity quaternion); see :attr:`orientation`.
+        """
         position = jnp.asarray(position, dtype=float)
         if position.ndim != 2 or position.shape[1] not in (2, 3):
             raise ValueError(f"position must have shape (N, 2) or (N, 3); got {position.shape}")
@@ -171,7 +200,9 @@ class State:
             if walls is not None:
                 raise ValueError("a periodic cell and walls cannot be combined; pass walls=None or cell=None")
             position = cell.fractional(position) @ cell.shape.T
-        state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls, cell)
+        rotated = initial_orientation(n, dim) if orientation else None
+        state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls,
+                    cell, rotated)
         state.validate()
         return state
 
@@ -179,6 +210,11 @@ class State:
         """Raise if any particle array holds NaN/inf or a non-physical value."""
         for name in ("position", "velocity", "angular_velocity"):
             require_finite(f"State.{name}", getattr(self, name))
+        if self.orientation is not None:
+            want = (self.count, 1 if self.dim == 2 else 4)
+            if tuple(self.orientation.shape) != want:
+                raise ValueError(f"State.orientation must have shape {want} (2D: an angle, 3D: a quaternion); got {tuple(self.orientation.shape)}")
+            require_finite("State.orientation", self.orientation)
         require("State.radius", self.radius, lambda r: (r > 0) & np.isfinite(r), "finite and > 0 m")
         require("State.mass", self.mass, lambda m: (m > 0) & np.isfinite(m), "finite and > 0 kg")
         require("State.inertia", self.inertia, lambda i: (i > 0) & np.isfinite(i), "finite and > 0 kg m^2")
