@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from .clump import kinetic_energy as clump_kinetic_energy
 from .forces import particle_pairs, wall_pairs
 
 
@@ -46,6 +47,8 @@ def energies(system, sim) -> dict:
             jnp.where(state.driven[:, None], 0.0, state.mass[:, None] * system.gravity * state.position)
         ),
     }
+    if state.clumps is not None:  # rigid bodies: their own kinetic energy (members' lumped masses give the exact M g . X)
+        out["kinetic_translational"], out["kinetic_rotational"] = clump_kinetic_energy(state)
     stored = sum(out.values())
     if sim.ledger is not None:
         normal_damping, tangential_damping, spring_work, boundary_work = sim.ledger.at_whole_step()

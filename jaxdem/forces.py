@@ -52,9 +52,12 @@ def particle_pairs(system, state: State, idx: Array) -> tuple[Contact, PairMater
     """Contacts and effective materials of every (particle, neighbour slot) pair, (N, K)."""
     dx, dv, j = branch_vectors(state, idx)
     w = state.angular_velocity
+    valid = idx < state.count
+    if state.clumps is not None:  # members of one rigid clump never interact
+        valid = valid & state.clumps.apart(j)
     c = sphere_sphere(
         dx, dv, w[:, None], w[j], state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j],
-        idx < state.count, system.model.needs_rotation,
+        valid, system.model.needs_rotation,
     )
     return c, system.materials.pair(state.material[:, None], state.material[j])
 

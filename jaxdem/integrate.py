@@ -21,7 +21,7 @@ from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import quaternion
+from . import clump, quaternion
 from .cell import drift as periodic_drift
 from .state import State
 
@@ -37,9 +37,14 @@ def half_kick(state: State, dt, rotation: bool) -> State:
     free = ~state.driven[:, None]
     velocity = jnp.where(free, state.velocity + (0.5 * dt / state.mass)[:, None] * state.force, state.velocity)
     if not rotation:
-        return state.replace(velocity=velocity)
+        return _clumps(state.replace(velocity=velocity), clump.half_kick, dt)
     spin = jnp.where(free, state.angular_velocity + (0.5 * dt / state.inertia)[:, None] * state.torque, state.angular_velocity)
-    return state.replace(velocity=velocity, angular_velocity=spin)
+    return _clumps(state.replace(velocity=velocity, angular_velocity=spin), clump.half_kick, dt)
+
+
+def _clumps(state: State, update, dt) -> State:
+    """Rigid clumps (if any) integrated as bodies; their members are overwritten (:mod:`jaxdem.clump`)."""
+    return state if state.clumps is None else update(state, dt)
 
 
 def drift(state: State, dt, rotation: bool) -> State:
@@ -53,4 +58,4 @@ def drift(state: State, dt, rotation: bool) -> State:
         state = state.replace(orientation=advance_orientation(state.orientation, state.angular_velocity, dt))
     if state.walls is not None:
         state = state.replace(walls=state.walls.replace(point=state.walls.point + dt * state.walls.velocity))
-    return state
+    return _clumps(state, clump.drift, dt)

@@ -14,6 +14,8 @@ acceleration at the start of the step (O'Sullivan 2011, eqs. 2.7-2.11).
 
 from __future__ import annotations
 
+from typing import Any
+
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
@@ -126,6 +128,8 @@ class State:
         3D: (N, 4) unit quaternion (w, x, y, z), q <- exp(dt w / 2) q each step
         (:mod:`jaxdem.quaternion`). Spheres need no orientation for their
         dynamics; it is recorded to show particle rotations (O'Sullivan ch. 8).
+      clumps: rigid :class:`~jaxdem.clump.Clumps` made of some of the
+        particles (:func:`jaxdem.clump.attach`), or ``None`` (nothing traced).
     """
 
     position: Array
@@ -141,6 +145,7 @@ class State:
     walls: Planes | None = None
     cell: Cell | None = None
     orientation: Array | None = None
+    clumps: Any = None  # jaxdem.clump.Clumps
 
     @property
     def dim(self) -> int:
@@ -236,6 +241,9 @@ def overlaps(state: State) -> tuple[int, float]:
         reach = 2.0 * float(r.max()) * float(np.linalg.norm(np.linalg.inv(np.asarray(state.cell.shape))))
         pairs = cKDTree(np.minimum(s, np.nextafter(1.0, 0.0)), boxsize=1.0).query_pairs(min(reach, 0.5), output_type="ndarray")
     count, worst = 0, 0.0
+    if len(pairs) and state.clumps is not None:  # members of one clump overlap by design
+        body = np.asarray(state.clumps.body)
+        pairs = pairs[(body[pairs[:, 0]] < 0) | (body[pairs[:, 0]] != body[pairs[:, 1]])]
     if len(pairs):
         dx = x[pairs[:, 0]] - x[pairs[:, 1]]
         if state.cell is not None:
