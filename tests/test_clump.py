@@ -250,13 +250,14 @@ def test_members_of_one_clump_never_interact():
     np.testing.assert_allclose(torque[0], np.cross(np.asarray(state.position[0] - state.clumps.position[0]), f[0]), rtol=1e-12)
 
 
-def _clump_on_floor(height, restitution=0.3, velocity=None, tangential=jd.Mindlin()):
+def _clump_on_floor(height, restitution=0.3, velocity=None, tangential="mindlin"):
     """A two-sphere clump (overlapping, unequal) lying tilted above a floor, under gravity."""
     mats = jd.Materials.create(1e7, 0.3, RHO, friction=0.5, restitution=restitution)
     centres, radii = np.array([[0.0, 0.0, 0.0], [1.4, 0.0, 0.3]]) * MM, np.array([1.0, 0.7]) * MM
     x, r, body = clump.place(centres, radii, [[0.0, 0.0, height + MM]])
     walls = jd.Planes.create([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])
     state = clump.attach(jd.State.create(x, r, mats, walls=walls, velocity=velocity), mats, body)
+    tangential = jd.Mindlin() if tangential == "mindlin" else tangential
     system = jd.System(jd.ContactModel(jd.Hertz(), tangential), mats, jnp.asarray(1.0), jnp.asarray([0.0, 0.0, -9.81]))
     system = system.replace(dt=jnp.asarray(0.2 * jd.stable_step(system, state)))
     return system, state, jd.NeighbourSearch.for_particles(x, r, brute_force=True)
