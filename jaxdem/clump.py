@@ -254,7 +254,8 @@ def attach(state, materials, body, method: str = "exact", resolution: int = 96, 
       state: particles (free spheres and members alike), no periodic cell.
       materials: the material table (member densities).
       body: (N,) int, the clump of each particle (0 .. B-1), -1 for a free sphere.
-      method, resolution: see :func:`geometry`.
+      method: see :func:`geometry`.
+      resolution: see :func:`geometry`.
       angular_velocity: (B, 3) or (B, 1) initial spins [rad/s] (default 0).
     Returns:
       the State with ``clumps`` set and member masses lumped (module doc).
