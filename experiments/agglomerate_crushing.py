@@ -5,7 +5,7 @@
 An FCC agglomerate of equal spheres (agglomerate radius in particle radii),
 every touching pair joined by a Potyondy-Cundall parallel bond, sits on a
 fixed floor; a rigid platen comes down at constant speed until the
-agglomerate has been compressed by 40 % of its diameter. The platen force
+agglomerate has been compressed by 25 % of its height. The platen force
 and the number of broken bonds are recorded against the platen displacement.
 Results: experiments/results/agglomerate_crushing.json and docs/agglomerate_crushing.png.
 """
@@ -33,7 +33,7 @@ R, E, RHO = 1e-3, 1e8, 2500.0
 BOND = {"normal_stiffness": 5e10, "shear_stiffness": 2e10, "tensile_strength": 2e6, "shear_strength": 2e6, "radius_ratio": 0.5}
 
 
-def crush(radius_in_particles: float, speed: float, strain: float = 0.4):
+def crush(radius_in_particles: float, speed: float, strain: float = 0.25):
     x = jb.agglomerate(radius_in_particles * R, R, 3)
     x[:, 2] -= x[:, 2].min() - R  # resting on the floor z = 0
     pairs = jb.bond_pairs(x, R, gap=1e-3)
