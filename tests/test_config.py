@@ -81,7 +81,7 @@ BAD = [
     ({"particles": {"kind": "explicit", "position": [[0.0, 0.0, 0.0]], "radius": -1.0}}, r"particles\.radius: Input should be greater than 0"),
     ({"precision": 16}, r"precision: Input should be 32 or 64; got 16"),
     ({"contact": {"normal": "linear"}}, r"contact\.stiffness: required with normal = 'linear'"),
-    ({"contact": {"normal": "hooke"}}, r"contact\.normal: Input should be 'hertz' or 'linear'"),
+    ({"contact": {"normal": "hooke"}}, r"contact\.normal: Input should be 'hertz', 'linear' or 'thornton'"),
     ({"time": {"dt": 1e-5, "dt_fraction": 0.1}}, r"time\.dt_fraction: give 'dt' or 'dt_fraction', not both"),
     ({"time": {"dt_fraction": 1.5}}, r"time\.dt_fraction: Input should be less than 1"),
     ({"record": {"fields": ["pos"]}}, r"record\.fields\.0: Input should be 'position'"),
