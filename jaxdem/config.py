@@ -581,6 +581,8 @@ def _walls(cfg: RunConfig, settle_box):
 
 
 def _model(c: ContactConfig):
+    import jax.numpy as jnp
+
     from .contact import (
         ConstantTorque,
         ContactModel,
@@ -593,8 +595,6 @@ def _model(c: ContactConfig):
         RollingSpring,
         Thornton,
     )
-
-    import jax.numpy as jnp
 
     def leaf(value):  # law parameters are array leaves (cast with the scene's dtype)
         return None if value is None else jnp.asarray(value, float)

@@ -37,7 +37,7 @@ from .tangential import LinearCoulomb, Mindlin, MindlinDeresiewicz
 
 NormalLaw = Union[Hertz, LinearSpringDashpot, Thornton]
 TangentialLaw = Union[Mindlin, LinearCoulomb, MindlinDeresiewicz]
-RollingLaw = Union[ConstantTorque, RollingSpring, Jiang]
+RollingLaw = ConstantTorque | RollingSpring | Jiang
 
 
 class ContactOutput(NamedTuple):
