@@ -652,6 +652,8 @@ def _walls(cfg: RunConfig, settle_box):
 
 
 def _model(c: ContactConfig):
+    import jax.numpy as jnp
+
     from .contact import (
         ConstantTorque,
         ContactModel,
@@ -664,8 +666,6 @@ def _model(c: ContactConfig):
         RollingSpring,
         Thornton,
     )
-
-    import jax.numpy as jnp
 
     def leaf(value):  # law parameters are array leaves (cast with the scene's dtype)
         return None if value is None else jnp.asarray(value, float)
