@@ -73,8 +73,13 @@ def _shrink(limit: Array, size: Array) -> Array:
     rounding (``where(p, a / where(p, b, 1), 1)`` gave a / 1 in a fused kernel
     when the two copies of p disagreed at the boundary -- a real bug found by
     the energy-balance test).
+
+    The floor is sqrt(tiny), not tiny: the derivative -limit / size^2 must not
+    underflow to 0/0 (soft contacts at the overlap floor have |F| ~ 1e-155 N,
+    whose square flushes to zero on CPUs; that made every gradient NaN). No
+    physical force is that small, so values are unchanged.
     """
-    return jnp.minimum(1.0, limit / jnp.maximum(size, _tiny(size)))
+    return jnp.minimum(1.0, limit / jnp.maximum(size, jnp.sqrt(_tiny(size))))
 
 
 #: largest stretch applied when rotating the history into a new tangent plane

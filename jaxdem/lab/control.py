@@ -131,10 +131,12 @@ def measure(state, idx: Array, particle, wall=None, wall_force=None) -> Measurem
     sigma_c = contact_stress(state, idx, particle.force, wall_pair)
     active = particle.normal_stiffness > 0
     contacts = jnp.sum(active) // 2
-    unbalanced = unbalanced_force_ratio(particle.force, wall_pair)
+    # a diagnostic only: no derivative (|f| of an empty slot has a 0/0 gradient that would poison grad/jvp)
+    unbalanced = unbalanced_force_ratio(*jax.lax.stop_gradient((particle.force, wall_pair)))
     if state.cell is not None:
         d = branch_vectors(state, idx)[0]
-        d2 = jnp.maximum(jnp.sum(d * d, axis=-1, keepdims=True), jnp.finfo(d.dtype).tiny)
+        # floor sqrt(tiny), not tiny: the derivative of d^4 / d2 divides by d2^2, which must not underflow (padding slots have d = 0)
+        d2 = jnp.maximum(jnp.sum(d * d, axis=-1, keepdims=True), jnp.sqrt(jnp.finfo(d.dtype).tiny))
         stiffness = 0.5 * jnp.einsum("nk,nki->i", particle.normal_stiffness, d**4 / d2) / state.cell.volume()
         elastic = jnp.diagonal(contact_stress(state, idx, elastic_force(particle)))
         return Measurement(sigma_c, elastic, sigma_c, stiffness, contacts, unbalanced)
