@@ -1,0 +1,237 @@
+"""Fitting parameters to measured curves: optax gradient descent or Levenberg-Marquardt, with uncertainties.
+
+:func:`calibrate` minimises the curve loss L(u) = sum r_k(u)^2
+(:mod:`jaxdem.calibrate.loss`) over the unconstrained parameters u:
+
+* ``method="optax"``: any optax ``GradientTransformation`` (default Adam) on
+  ``jax.value_and_grad(L)``; one iteration = one gradient.
+* ``method="gauss-newton"``: Levenberg-Marquardt on the residuals,
+  J = dr/du by forward mode (``jax.jacfwd``: p tangents, cheap for the few
+  parameters of a contact law), step (J^T J + lambda diag J^T J) du = -J^T r,
+  lambda divided by 3 on success and multiplied by 4 on failure
+  (Marquardt 1963; Nocedal & Wright 2006 §10.3).
+
+**Uncertainty** (both methods, at the optimum): the Gauss-Newton covariance
+of nonlinear least squares,
+
+    cov(u) = s^2 (J^T J)^-1,   s^2 = L / (m - p)   (m residuals, p parameters),
+
+i.e. the residual variance estimated from the fit (what ``scipy.optimize.curve_fit``
+returns with ``absolute_sigma=False``), carried to the physical parameters
+by the transform's Jacobian D = d theta/du: cov(theta) = D cov(u) D. It is
+exact for a linear model with Gaussian noise (tested) and a local estimate
+otherwise.
+
+Every model evaluation is counted in :attr:`CalibrationResult.evaluations`
+(``forward``, ``gradient``, ``jacobian``), so costs can be compared with
+black-box methods honestly (a gradient costs several forward runs: measure it).
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import time
+from collections.abc import Callable, Mapping, Sequence
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import optax
+
+from .loss import Curve, ParameterSpace, objective, predict_at
+
+
+@dataclasses.dataclass
+class CalibrationResult:
+    """What :func:`calibrate` (or :func:`jaxdem.calibrate.blackbox.cma_es`) found.
+
+    Attributes:
+      params: fitted physical parameters {name: value}.
+      loss: final loss L.
+      loss_history: (iterations + 1,) L at every accepted iterate, the start included.
+      params_history: {name: (iterations + 1,)} the iterates.
+      covariance: (p, p) Gauss-Newton covariance of the physical parameters (order of ``names``).
+      std: {name: standard deviation} (square roots of the covariance's diagonal).
+      evaluations: counts of model evaluations by kind (``forward``, ``gradient``, ``jacobian``).
+      wall_time: seconds spent (compilation included).
+      curves: the measured curves; prediction: the model's curves at the optimum {name: (x, y)}.
+    """
+
+    params: dict
+    loss: float
+    loss_history: np.ndarray
+    params_history: dict
+    covariance: np.ndarray
+    std: dict
+    evaluations: dict
+    wall_time: float
+    curves: tuple
+    prediction: dict
+    names: list
+
+    def correlation(self) -> np.ndarray:
+        d = np.sqrt(np.diag(self.covariance))
+        return self.covariance / np.outer(d, d)
+
+    def plot(self, axes=None, path=None):
+        """Model (line) against data (markers), one panel per curve; returns the figure."""
+        import matplotlib
+
+        if axes is None and path is not None:
+            matplotlib.use("Agg", force=False)
+        import matplotlib.pyplot as plt
+
+        n = len(self.curves)
+        if axes is None:
+            fig, axes = plt.subplots(1, n, figsize=(4.2 * n, 3.4), squeeze=False)
+            axes = axes[0]
+        else:
+            axes = np.atleast_1d(axes)
+            fig = axes[0].figure
+        for ax, c in zip(axes, self.curves):
+            xm, ym = (np.asarray(a) for a in self.prediction[c.name])
+            ax.plot(c.x, c.y, "o", ms=4, label="data")
+            ax.plot(xm, ym, "-", label="model")
+            ax.plot(c.x, np.interp(c.x, xm, ym), "x", ms=4, label="model at data x")
+            ax.set_title(c.name, fontsize=9)
+            ax.legend(fontsize=7)
+        text = ", ".join(f"{k} = {v:.4g} ± {self.std[k]:.2g}" for k, v in self.params.items())
+        fig.suptitle(f"{text}; loss {self.loss:.3g}", fontsize=9)
+        fig.tight_layout()
+        if path is not None:
+            fig.savefig(path, dpi=120)
+        return fig
+
+
+def gauss_newton_covariance(jacobian, residuals, transform_jacobian=None) -> np.ndarray:
+    """cov = s^2 (J^T J)^-1 with s^2 = |r|^2 / (m - p), carried by D = d theta/du if given (module doc)."""
+    j, r = np.asarray(jacobian, dtype=float), np.asarray(residuals, dtype=float)
+    m, p = j.shape
+    if m <= p:
+        raise ValueError(f"the covariance needs more residuals ({m}) than parameters ({p})")
+    s2 = float(r @ r) / (m - p)
+    cov = s2 * np.linalg.pinv(j.T @ j)
+    if transform_jacobian is not None:
+        d = np.asarray(transform_jacobian, dtype=float)
+        cov = cov * np.outer(d, d)
+    return cov
+
+
+def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None) -> CalibrationResult:
+    if jacobian is None:
+        jacobian = jax.jacfwd(residual_fn)(jnp.asarray(u))
+        counts["jacobian"] += 1
+    r = residual_fn(jnp.asarray(u))
+    counts["forward"] += 1
+    cov = gauss_newton_covariance(jacobian, r, space.transform_jacobian(u))
+    theta = {k: float(v) for k, v in space.to_physical(jnp.asarray(u)).items()}
+    prediction = {k: tuple(np.asarray(a) for a in v) for k, v in model(space.to_physical(jnp.asarray(u))).items()}
+    hist = np.array(history)
+    params_history = {name: np.array([float(space.parameters[i].to_physical(h[i])) for h in hist[:, 1:]]) for i, name in enumerate(space.names)}
+    return CalibrationResult(
+        theta, float(r @ r), hist[:, 0], params_history, cov, {k: float(np.sqrt(cov[i, i])) for i, k in enumerate(space.names)},
+        dict(counts), time.perf_counter() - t0, tuple(curves), prediction, space.names,
+    )
+
+
+def calibrate(
+    model: Callable[[dict], Mapping],
+    space: ParameterSpace,
+    curves: Sequence[Curve],
+    method: str = "optax",
+    optimizer: optax.GradientTransformation | None = None,
+    iterations: int = 50,
+    tolerance: float = 0.0,
+    damping: float = 1e-3,
+    progress: bool = False,
+    callback: Callable[[int, dict, float], None] | None = None,
+) -> CalibrationResult:
+    """Fit ``space``'s parameters so that ``model(theta)`` matches ``curves``.
+
+    Args:
+      model: pure ``{name: value} -> {curve name: (x_model, y_model)}`` (x_model increasing);
+        it is ``jit``-ed with its gradient or Jacobian.
+      space: the parameters (initial values, bounds, log scale).
+      curves: measured :class:`~jaxdem.calibrate.loss.Curve` s.
+      method: ``"optax"`` or ``"gauss-newton"`` (Levenberg-Marquardt), see the module doc.
+      optimizer: the optax transformation (default ``optax.adam(0.05)``); optax only.
+      iterations: the most iterations (gradients or Jacobians).
+      tolerance: stop once the loss is below it.
+      damping: initial Levenberg-Marquardt lambda.
+      progress: a tqdm bar with the current loss.
+      callback: ``callback(iteration, theta, loss)`` after each iteration.
+    """
+    if method not in ("optax", "gauss-newton"):
+        raise ValueError(f"method must be 'optax' or 'gauss-newton'; got {method!r}")
+    if iterations < 1:
+        raise ValueError(f"iterations must be >= 1; got {iterations}")
+    curves = tuple(curves)
+    residual_fn, loss_fn = objective(model, space, curves)
+    counts = {"forward": 0, "gradient": 0, "jacobian": 0}
+    t0 = time.perf_counter()
+    u = jnp.asarray(space.initial())
+    bar = None
+    if progress:
+        from tqdm.auto import tqdm
+
+        bar = tqdm(total=iterations, desc=f"calibrate ({method})", dynamic_ncols=True)
+
+    def report(k, loss):
+        if bar is not None:
+            bar.set_postfix_str(f"loss {loss:.3e}", refresh=False)
+            bar.update(1)
+        if callback is not None:
+            callback(k, {n: float(v) for n, v in space.to_physical(u).items()}, loss)
+
+    if method == "optax":
+        opt = optimizer or optax.adam(0.05)
+        state = opt.init(u)
+        value_and_grad = jax.jit(jax.value_and_grad(loss_fn))
+        history = []
+        for k in range(iterations):
+            loss, g = value_and_grad(u)
+            counts["gradient"] += 1
+            history.append([float(loss), *np.asarray(u)])
+            if float(loss) <= tolerance:
+                break
+            updates, state = opt.update(g, state, u)
+            u = optax.apply_updates(u, updates)
+            report(k, float(loss))
+        else:
+            history.append([float(loss_fn(u)), *np.asarray(u)])
+            counts["forward"] += 1
+        jac = None
+    else:
+        jac_fn = jax.jit(jax.jacfwd(residual_fn))
+        res_fn = jax.jit(residual_fn)
+        r = res_fn(u)
+        counts["forward"] += 1
+        history = [[float(r @ r), *np.asarray(u)]]
+        lam = damping
+        jac = jac_fn(u)
+        counts["jacobian"] += 1
+        for k in range(iterations):
+            if history[-1][0] <= tolerance:
+                break
+            a = jac.T @ jac
+            g = jac.T @ r
+            step = -jnp.linalg.solve(a + lam * jnp.diag(jnp.maximum(jnp.diag(a), 1e-12 * jnp.max(jnp.diag(a)))), g)
+            trial = u + step
+            r_new = res_fn(trial)
+            counts["forward"] += 1
+            if bool(jnp.isfinite(r_new @ r_new)) and float(r_new @ r_new) < history[-1][0]:
+                u, r, lam = trial, r_new, lam / 3.0
+                history.append([float(r @ r), *np.asarray(u)])
+                jac = jac_fn(u)
+                counts["jacobian"] += 1
+            else:
+                lam *= 4.0
+                if lam > 1e10:
+                    break
+            report(k, history[-1][0])
+    if bar is not None:
+        bar.close()
+    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac)
+
+
+__all__ = ["CalibrationResult", "calibrate", "gauss_newton_covariance", "predict_at"]
