@@ -69,10 +69,11 @@ class Parameter:
 
     def to_physical(self, u):
         """theta(u) (see module doc)."""
-        if self.lower is not None:
-            a, b = self._range()
-            u = a + (b - a) * jax.nn.sigmoid(u)
-        return jnp.exp(u) if self.log else u
+        if self.lower is None:
+            return jnp.exp(u) if self.log else u
+        a, b = self._range()
+        u = a + (b - a) * jax.nn.sigmoid(u)
+        return jnp.clip(jnp.exp(u), self.lower, self.upper) if self.log else u  # clip: exp(ln b) may round above b
 
     def to_unconstrained(self, theta):
         """u(theta), the inverse of :meth:`to_physical`."""
