@@ -61,3 +61,36 @@ def curves(records: dict, reference_shape) -> dict:
         "q": inv.q,
         "stress_ratio": inv.q / jnp.maximum(inv.p, tiny),
     }
+
+
+def drained_triaxial_curves(system, lab: LabState, pressure, axial_rate, n_consolidate: int, n_shear: int, record_every: int,
+                            window: int | None = None, max_rate=None) -> dict:
+    """Re-consolidate to ``pressure`` (servo on every axis), then drained triaxial (biaxial in 2D) compression.
+
+    Pure and differentiable in everything the system and ``lab`` hold (E, nu,
+    mu, e, damping, the specimen) and in the loading (``pressure``,
+    ``axial_rate`` may be tracers). The specimen ``lab`` is a geometry made
+    once (e.g. by :func:`jaxdem.lab.scenes.consolidate`); the isotropic stage
+    brings it to equilibrium at ``pressure`` with *this* system's parameters,
+    so a stiffer E starts the shearing from smaller overlaps, as in a
+    laboratory specimen consolidated before shearing.
+
+    Returns the shearing stage's :func:`curves` (strains from its start), each (n_shear // record_every,).
+    """
+    from ..lab.control import start
+
+    dim = lab.sim.state.dim
+    mask = (True,) * dim
+    iso = Stage(mask, jnp.zeros((dim, dim)), jnp.full((dim,), pressure, dtype=float), jnp.asarray(max_rate or 10 * abs(axial_rate), dtype=float),
+                jnp.asarray(0.5))
+    rate = jnp.zeros((dim, dim)).at[-1, -1].set(-jnp.abs(axial_rate))
+    shear = Stage((True,) * (dim - 1) + (False,), rate, jnp.full((dim,), pressure, dtype=float), iso.max_rate, jnp.asarray(0.5))
+    lab = start(system, lab.sim)
+    lab, _ = lab_rollout(system, lab, [(iso, n_consolidate)], record_every, window)
+    h0 = lab.sim.state.cell.shape if lab.sim.state.cell is not None else None
+    if h0 is None:
+        from ..lab.stress import box_extent
+
+        h0 = jnp.diag(box_extent(lab.sim.state.walls))
+    lab, rec = lab_rollout(system, lab, [(shear, n_shear)], record_every, window)
+    return curves(rec, h0)
