@@ -102,11 +102,15 @@ def main(argv=None):
     gn.plot(path=out / "kharaz_fit.png")
     sims_gn = gn.evaluations["forward"] + gn.evaluations["jacobian"] * t_jac / t_fwd
     bb = cma_es(model, space, curves, sigma0=0.5, max_evaluations=200 if args.quick else 3000, tolerance=gn.loss * 1.0001, population=8)
+    # simulations to reach the same loss: within 1 % (and 0.01 %) of the better of the two final losses
+    best = min(gn.loss, bb.loss)
+    reach = {f"{tol:g}": {"gauss_newton": gn.simulations_to_reach(best * (1 + tol), jacobian_cost=t_jac / t_fwd),
+                          "cma_es": bb.simulations_to_reach(best * (1 + tol))} for tol in (1e-2, 1e-4)}
     rms = {c.name: float(np.sqrt(np.mean((np.interp(c.x, *gn.prediction[c.name]) - c.y) ** 2))) for c in curves}
     summary = {
         "steps_per_impact": n, "params": gn.params, "std": gn.std, "loss": gn.loss, "rms_error": rms,
         "evaluations": gn.evaluations, "jacobian_cost_in_forward_runs": t_jac / t_fwd, "simulation_equivalents": sims_gn,
-        "wall_time_s": gn.wall_time,
+        "wall_time_s": gn.wall_time, "simulations_to_reach_loss_within": reach,
         "cma_es": {"params": bb.params, "loss": bb.loss, "simulations": bb.evaluations["forward"], "wall_time_s": bb.wall_time,
                    "reached_same_loss": bool(bb.loss <= gn.loss * 1.0001)},
     }

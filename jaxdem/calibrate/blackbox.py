@@ -56,7 +56,7 @@ def cma_es(
     es = cma.CMAEvolutionStrategy(u0, sigma0, options)
     best_u, best = u0, float(loss_fn(jnp.asarray(u0)))
     counts["forward"] += 1
-    history = [[best, *u0]]
+    history, costs = [[best, *u0]], [[1, 0, 0]]
     while not es.stop() and counts["forward"] < max_evaluations and best > tolerance:
         xs = es.ask()
         losses = np.asarray(batch_loss(jnp.asarray(np.array(xs))))
@@ -67,4 +67,5 @@ def cma_es(
         if losses[k] < best:
             best, best_u = float(losses[k]), np.asarray(xs[k])
         history.append([best, *best_u])
-    return _finish(space, residual_fn, best_u, history, counts, t0, curves, model)
+        costs.append([counts["forward"], 0, 0])
+    return _finish(space, residual_fn, best_u, history, counts, t0, curves, model, costs=costs)

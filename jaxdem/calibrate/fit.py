@@ -9,7 +9,11 @@
   J = dr/du by forward mode (``jax.jacfwd``: p tangents, cheap for the few
   parameters of a contact law), step (J^T J + lambda diag J^T J) du = -J^T r,
   lambda divided by 3 on success and multiplied by 4 on failure
-  (Marquardt 1963; Nocedal & Wright 2006 §10.3).
+  (Marquardt 1963; Nocedal & Wright 2006 §10.3); each step is also held
+  inside a box |du_i| <= ``max_step`` (a trust region in the unconstrained
+  parameters: without it a first Gauss-Newton step on a weakly identified
+  parameter can land deep in a bound's flat sigmoid tail and stay there --
+  seen on the Kharaz fit, where e went to its lower bound).
 
 **Uncertainty** (both methods, at the optimum): the Gauss-Newton covariance
 of nonlinear least squares,
@@ -50,6 +54,7 @@ class CalibrationResult:
       loss: final loss L.
       loss_history: (iterations + 1,) L at every accepted iterate, the start included.
       params_history: {name: (iterations + 1,)} the iterates.
+      cost_history: (iterations + 1, 3) cumulative (forward, gradient, jacobian) evaluations when each iterate was reached.
       covariance: (p, p) Gauss-Newton covariance of the physical parameters (order of ``names``).
       std: {name: standard deviation} (square roots of the covariance's diagonal).
       evaluations: counts of model evaluations by kind (``forward``, ``gradient``, ``jacobian``).
@@ -68,6 +73,16 @@ class CalibrationResult:
     curves: tuple
     prediction: dict
     names: list
+    cost_history: np.ndarray | None = None
+
+    def simulations_to_reach(self, target: float, gradient_cost: float = 1.0, jacobian_cost: float = 1.0) -> float:
+        """Forward-run equivalents spent until the loss first fell to ``target`` (inf if never), costing a
+        gradient and a Jacobian at their measured multiples of a forward run."""
+        hit = np.nonzero(self.loss_history <= target)[0]
+        if hit.size == 0:
+            return float("inf")
+        f, g, j = self.cost_history[hit[0]]
+        return float(f + gradient_cost * g + jacobian_cost * j)
 
     def correlation(self) -> np.ndarray:
         d = np.sqrt(np.diag(self.covariance))
@@ -117,7 +132,8 @@ def gauss_newton_covariance(jacobian, residuals, transform_jacobian=None) -> np.
     return cov
 
 
-def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None) -> CalibrationResult:
+def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None, costs=None) -> CalibrationResult:
+    final_costs = np.array(costs, dtype=float) if costs is not None else None
     if jacobian is None:
         jacobian = jax.jacfwd(residual_fn)(jnp.asarray(u))
         counts["jacobian"] += 1
@@ -130,7 +146,7 @@ def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=
     params_history = {name: np.array([float(space.parameters[i].to_physical(h[i])) for h in hist[:, 1:]]) for i, name in enumerate(space.names)}
     return CalibrationResult(
         theta, float(r @ r), hist[:, 0], params_history, cov, {k: float(np.sqrt(cov[i, i])) for i, k in enumerate(space.names)},
-        dict(counts), time.perf_counter() - t0, tuple(curves), prediction, space.names,
+        dict(counts), time.perf_counter() - t0, tuple(curves), prediction, space.names, final_costs,
     )
 
 
@@ -143,6 +159,7 @@ def calibrate(
     iterations: int = 50,
     tolerance: float = 0.0,
     damping: float = 1e-3,
+    max_step: float = 1.0,
     progress: bool = False,
     callback: Callable[[int, dict, float], None] | None = None,
 ) -> CalibrationResult:
@@ -158,6 +175,7 @@ def calibrate(
       iterations: the most iterations (gradients or Jacobians).
       tolerance: stop once the loss is below it.
       damping: initial Levenberg-Marquardt lambda.
+      max_step: largest change of any unconstrained parameter in one Levenberg-Marquardt step.
       progress: a tqdm bar with the current loss.
       callback: ``callback(iteration, theta, loss)`` after each iteration.
     """
@@ -187,11 +205,12 @@ def calibrate(
         opt = optimizer or optax.adam(0.05)
         state = opt.init(u)
         value_and_grad = jax.jit(jax.value_and_grad(loss_fn))
-        history = []
+        history, costs = [], []
         for k in range(iterations):
             loss, g = value_and_grad(u)
             counts["gradient"] += 1
             history.append([float(loss), *np.asarray(u)])
+            costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
             if float(loss) <= tolerance:
                 break
             updates, state = opt.update(g, state, u)
@@ -200,6 +219,7 @@ def calibrate(
         else:
             history.append([float(loss_fn(u)), *np.asarray(u)])
             counts["forward"] += 1
+            costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
         jac = None
     else:
         jac_fn = jax.jit(jax.jacfwd(residual_fn))
@@ -207,6 +227,7 @@ def calibrate(
         r = res_fn(u)
         counts["forward"] += 1
         history = [[float(r @ r), *np.asarray(u)]]
+        costs = [[counts["forward"], 0, 0]]
         lam = damping
         jac = jac_fn(u)
         counts["jacobian"] += 1
@@ -216,12 +237,13 @@ def calibrate(
             a = jac.T @ jac
             g = jac.T @ r
             step = -jnp.linalg.solve(a + lam * jnp.diag(jnp.maximum(jnp.diag(a), 1e-12 * jnp.max(jnp.diag(a)))), g)
-            trial = u + step
+            trial = u + jnp.clip(step, -max_step, max_step)
             r_new = res_fn(trial)
             counts["forward"] += 1
             if bool(jnp.isfinite(r_new @ r_new)) and float(r_new @ r_new) < history[-1][0]:
                 u, r, lam = trial, r_new, lam / 3.0
                 history.append([float(r @ r), *np.asarray(u)])
+                costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
                 jac = jac_fn(u)
                 counts["jacobian"] += 1
             else:
@@ -231,7 +253,7 @@ def calibrate(
             report(k, history[-1][0])
     if bar is not None:
         bar.close()
-    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac)
+    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs)
 
 
 __all__ = ["CalibrationResult", "calibrate", "gauss_newton_covariance", "predict_at"]
