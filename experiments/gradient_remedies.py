@@ -65,7 +65,7 @@ def main(argv=None):
         system = system.replace(materials=system.materials.replace(young=jnp.full((1,), 1e8)))
         lab, _ = scenes.consolidate(system, lab, P0, friction=0.1, max_rate=20.0, record_every=200)
 
-        def outputs(log_e, window, damping):
+        def outputs(log_e, window, damping, system=system, lab=lab):
             s = system.replace(materials=system.materials.replace(young=jnp.exp(log_e)[None]), damping=system.damping.replace(coefficient=damping))
             _, rec = lab_rollout(s, start(s, lab.sim), [(stage, n_max)], every, window)
             syy = rec["stress"][:, 1, 1]

@@ -31,6 +31,16 @@ DATA = HERE / "data" / "kharaz2001_alumina_on_glass.csv"
 R, E, NU, RHO, SPEED = 2.5e-3, 380e9, 0.23, 4000.0, 3.9
 
 
+def best_time(fn, *args, repeats=5) -> float:
+    """The fastest of ``repeats`` warm calls [s] (the minimum is the least disturbed by other jobs on a shared machine)."""
+    times = []
+    for _ in range(repeats):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+    return min(times)
+
+
 def load():
     rows = [line.split(",") for line in DATA.read_text().splitlines() if line and not line.startswith("#")][1:]
     out = {}
@@ -89,14 +99,7 @@ def main(argv=None):
     jac = jax.jit(jax.jacfwd(res_fn))
     u0 = jnp.asarray(space.initial())
     jax.block_until_ready(fwd(u0)), jax.block_until_ready(jac(u0))
-    t = time.perf_counter()
-    for _ in range(3):
-        jax.block_until_ready(fwd(u0))
-    t_fwd = (time.perf_counter() - t) / 3
-    t = time.perf_counter()
-    for _ in range(3):
-        jax.block_until_ready(jac(u0))
-    t_jac = (time.perf_counter() - t) / 3
+    t_fwd, t_jac = best_time(fwd, u0), best_time(jac, u0)
 
     gn = calibrate(model, space, curves, method="gauss-newton", iterations=8 if args.quick else 30, progress=False)
     gn.plot(path=out / "kharaz_fit.png")

@@ -16,6 +16,7 @@ from __future__ import annotations
 
 import argparse
 import json
+import sys
 import time
 from pathlib import Path
 
@@ -26,6 +27,9 @@ import numpy as np
 from jaxdem.calibrate import Curve, Parameter, ParameterSpace, calibrate, objective
 from jaxdem.calibrate.labtest import drained_triaxial_curves
 from jaxdem.lab import scenes
+
+sys.path.insert(0, str(Path(__file__).resolve().parent))
+from kharaz_fit import best_time
 
 jax.config.update("jax_enable_x64", True)
 HERE = Path(__file__).resolve().parent
@@ -74,8 +78,7 @@ def main(argv=None):
     jac_fn = jax.jit(jax.jacfwd(objective(model, space, curves)[0]))
     u0 = jnp.asarray(space.initial())
     jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
-    t = time.perf_counter(); jax.block_until_ready(res_fn(u0)); t_fwd = time.perf_counter() - t
-    t = time.perf_counter(); jax.block_until_ready(jac_fn(u0)); t_jac = time.perf_counter() - t
+    t_fwd, t_jac = best_time(res_fn, u0, repeats=3), best_time(jac_fn, u0, repeats=3)
 
     fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12)
     fit.plot(path=out / "twin_fit.png")

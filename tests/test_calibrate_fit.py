@@ -6,7 +6,15 @@ import numpy as np
 import optax
 import pytest
 
-from jaxdem.calibrate import Curve, Parameter, ParameterSpace, calibrate, cma_es, curve_loss, residuals
+from jaxdem.calibrate import (
+    Curve,
+    Parameter,
+    ParameterSpace,
+    calibrate,
+    cma_es,
+    curve_loss,
+    residuals,
+)
 
 
 @pytest.mark.parametrize("p", [Parameter("a", 0.3), Parameter("a", 2e9, log=True), Parameter("a", 0.3, 0.0, 1.0),

@@ -5,9 +5,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import two_sphere_impact
 
 import jaxdem as jd
-from helpers import two_sphere_impact
 from jaxdem.calibrate import lab_rollout, windowed_scan
 from jaxdem.calibrate.labtest import curves
 from jaxdem.lab import scenes
@@ -145,7 +145,7 @@ def test_checkpointing_reduces_gradient_memory():
 
     def loss(e, checkpoint):
         mats = system.materials.replace(restitution=jnp.full((1, 1), e))
-        carry, rec = windowed_scan(lambda c: jd.step(system.replace(materials=mats), c), sim, 1000, 50,
+        _, rec = windowed_scan(lambda c: jd.step(system.replace(materials=mats), c), sim, 1000, 50,
                                    lambda c: c.state.velocity[0, 0], None, checkpoint)
         return jnp.sum(rec)
 

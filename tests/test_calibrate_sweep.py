@@ -9,15 +9,15 @@ from pathlib import Path
 import jax.numpy as jnp
 import numpy as np
 import pytest
+from helpers import sphere_wall_impact
 
 import jaxdem as jd
-from helpers import sphere_wall_impact
 from jaxdem.calibrate import sweep
 
 
 @pytest.fixture(scope="module")
 def impact():
-    system, state, search, info = sphere_wall_impact(0.5, restitution=0.5, dt_fraction=0.01)
+    system, state, search, _ = sphere_wall_impact(0.5, restitution=0.5, dt_fraction=0.01)
     sim = jd.init(system, state, search)
     n = int(1.6 / 0.01)
 
@@ -86,6 +86,6 @@ def test_sharded_sweep_equals_unsharded():
     env = dict(os.environ, XLA_FLAGS="--xla_force_host_platform_device_count=4", JAX_PLATFORMS="cpu")
     root = Path(__file__).resolve().parents[1]
     env["PYTHONPATH"] = os.pathsep.join([str(root)] + [p for p in env.get("PYTHONPATH", "").split(os.pathsep) if p])
-    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600)
+    out = subprocess.run([sys.executable, "-c", SHARDED], env=env, capture_output=True, text=True, timeout=600, check=False)
     assert out.returncode == 0, out.stderr[-3000:]
     assert "OK" in out.stdout

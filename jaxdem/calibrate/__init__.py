@@ -13,9 +13,18 @@ See docs/calibration.md.
 """
 
 from .blackbox import cma_es as cma_es
-from .fit import CalibrationResult as CalibrationResult, calibrate as calibrate, gauss_newton_covariance as gauss_newton_covariance
-from .gradients import central_difference as central_difference, gradient_check as gradient_check, windowed_scan as windowed_scan
-from .labtest import curves as curves, lab_rollout as lab_rollout
-from .loss import Curve as Curve, Parameter as Parameter, ParameterSpace as ParameterSpace
-from .loss import curve_loss as curve_loss, objective as objective, residuals as residuals
+from .fit import CalibrationResult as CalibrationResult
+from .fit import calibrate as calibrate
+from .fit import gauss_newton_covariance as gauss_newton_covariance
+from .gradients import central_difference as central_difference
+from .gradients import gradient_check as gradient_check
+from .gradients import windowed_scan as windowed_scan
+from .labtest import curves as curves
+from .labtest import lab_rollout as lab_rollout
+from .loss import Curve as Curve
+from .loss import Parameter as Parameter
+from .loss import ParameterSpace as ParameterSpace
+from .loss import curve_loss as curve_loss
+from .loss import objective as objective
+from .loss import residuals as residuals
 from .sweep import sweep as sweep

@@ -22,7 +22,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fit import _finish
+from .fit import CalibrationResult, _finish
 from .loss import Curve, ParameterSpace, objective
 
 
@@ -35,7 +35,7 @@ def cma_es(
     tolerance: float = 0.0,
     population: int | None = None,
     seed: int = 1,
-) -> "CalibrationResult":  # noqa: F821
+) -> CalibrationResult:
     """Minimise the curve loss with CMA-ES in the unconstrained u, from ``space``'s initial values.
 
     Stops at ``max_evaluations`` simulations or once the best loss is below ``tolerance``.
