@@ -6,8 +6,8 @@ p0 with the trial parameters and shears it (drained: lateral stress held) --
 one pure, differentiable rollout (:func:`jaxdem.calibrate.labtest.drained_triaxial_curves`).
 The "measured" curves q/p(eps_a) and eps_v(eps_a) come from E = 1e8 Pa,
 mu = 0.3; the fit starts a factor 3 off in each (E = 3e8, mu = 0.1) and
-uses Levenberg-Marquardt on log E, log mu with forward-mode Jacobians through
-windowed (truncated) tangents (docs/calibration.md for why).
+uses Levenberg-Marquardt on log E, log mu with exact forward-mode Jacobians
+(windowed tangents with W = 100 stalled here: docs/calibration.md).
 
     python experiments/twin_triaxial.py [--quick] [--window W] [--out DIR]
 """
@@ -57,7 +57,9 @@ def make_model(system, lab, n_iso, n_shear, record_every, window, rate):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="reduced size for CI")
-    ap.add_argument("--window", type=int, default=100, help="truncation window W of the tangents (0: exact)")
+    ap.add_argument("--window", type=int, default=0, help="truncation window W of the tangents (0: exact, the default: see docs/calibration.md)")
+    ap.add_argument("--cma", type=int, default=0, help="also run CMA-ES with at most this many simulations (issue item 6)")
+    ap.add_argument("--target", type=float, default=1e-6, help="loss counted as 'reached' when comparing methods")
     ap.add_argument("--iterations", type=int, default=50)
     ap.add_argument("--out", default=str(HERE / "results" / "twin"))
     args = ap.parse_args(argv)
@@ -91,10 +93,21 @@ def main(argv=None):
         "simulation_equivalents": fit.evaluations["forward"] + fit.evaluations["jacobian"] * t_jac / t_fwd,
         "wall_time_s": fit.wall_time, "specimen_s": t_prep,
         "params_history": {k: v.tolist() for k, v in fit.params_history.items()},
+        "target_loss": args.target,
+        "simulations_to_target": fit.simulations_to_reach(args.target, jacobian_cost=t_jac / t_fwd),
     }
+    if args.cma:
+        from jaxdem.calibrate import cma_es
+
+        bb = cma_es(model, space, curves, sigma0=0.5, max_evaluations=args.cma, tolerance=args.target, population=8)
+        summary["cma_es"] = {"params": bb.params, "loss": bb.loss, "simulations": bb.evaluations["forward"], "wall_time_s": bb.wall_time,
+                             "simulations_to_target": bb.simulations_to_reach(args.target),
+                             "loss_history": bb.loss_history.tolist()}
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps({k: summary[k] for k in ("params", "relative_error", "iterations", "evaluations", "simulation_equivalents",
-                                             "jacobian_cost_in_forward_runs", "wall_time_s")}, indent=2))
+                                             "jacobian_cost_in_forward_runs", "wall_time_s", "simulations_to_target")}, indent=2))
+    if "cma_es" in summary:
+        print(json.dumps({k: v for k, v in summary["cma_es"].items() if k != "loss_history"}, indent=2))
     return summary
 
 
