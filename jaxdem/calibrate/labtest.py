@@ -64,7 +64,7 @@ def curves(records: dict, reference_shape) -> dict:
 
 
 def drained_triaxial_curves(system, lab: LabState, pressure, axial_rate, n_consolidate: int, n_shear: int, record_every: int,
-                            window: int | None = None, max_rate=None) -> dict:
+                            window: int | None = None, max_rate=None, checkpoint: bool = True) -> dict:
     """Re-consolidate to ``pressure`` (servo on every axis), then drained triaxial (biaxial in 2D) compression.
 
     Pure and differentiable in everything the system and ``lab`` hold (E, nu,
@@ -86,11 +86,11 @@ def drained_triaxial_curves(system, lab: LabState, pressure, axial_rate, n_conso
     rate = jnp.zeros((dim, dim)).at[-1, -1].set(-jnp.abs(axial_rate))
     shear = Stage((True,) * (dim - 1) + (False,), rate, jnp.full((dim,), pressure, dtype=float), iso.max_rate, jnp.asarray(0.5))
     lab = start(system, lab.sim)
-    lab, _ = lab_rollout(system, lab, [(iso, n_consolidate)], record_every, window)
+    lab, _ = lab_rollout(system, lab, [(iso, n_consolidate)], record_every, window, checkpoint)
     h0 = lab.sim.state.cell.shape if lab.sim.state.cell is not None else None
     if h0 is None:
         from ..lab.stress import box_extent
 
         h0 = jnp.diag(box_extent(lab.sim.state.walls))
-    lab, rec = lab_rollout(system, lab, [(shear, n_shear)], record_every, window)
+    lab, rec = lab_rollout(system, lab, [(shear, n_shear)], record_every, window, checkpoint)
     return curves(rec, h0)
