@@ -101,10 +101,10 @@ def main(argv=None):
     jax.block_until_ready(fwd(u0)), jax.block_until_ready(jac(u0))
     t_fwd, t_jac = best_time(fwd, u0), best_time(jac, u0)
 
-    gn = calibrate(model, space, curves, method="gauss-newton", iterations=8 if args.quick else 30, progress=False)
+    gn = calibrate(model, space, curves, method="gauss-newton", iterations=5 if args.quick else 30, progress=False)
     gn.plot(path=out / "kharaz_fit.png")
     sims_gn = gn.evaluations["forward"] + gn.evaluations["jacobian"] * t_jac / t_fwd
-    bb = cma_es(model, space, curves, sigma0=0.5, max_evaluations=200 if args.quick else 3000, tolerance=gn.loss * 1.0001, population=8)
+    bb = cma_es(model, space, curves, sigma0=0.5, max_evaluations=48 if args.quick else 3000, tolerance=gn.loss * 1.0001, population=8)
     # simulations to reach the same loss: within 1 % (and 0.01 %) of the better of the two final losses
     best = min(gn.loss, bb.loss)
     reach = {f"{tol:g}": {"gauss_newton": gn.simulations_to_reach(best * (1 + tol), jacobian_cost=t_jac / t_fwd),

@@ -41,7 +41,7 @@ def main(argv=None):
     args = ap.parse_args(argv)
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    n, n_iso, n_shear, every, rate = (24, 200, 600, 50, 8.0) if args.quick else (64, 400, 4000, 100, 6.0)
+    n, n_iso, n_shear, every, rate = (16, 100, 400, 50, 8.0) if args.quick else (64, 400, 4000, 100, 6.0)
     system, lab = specimen(n)
 
     def run(theta, _):
