@@ -13,6 +13,7 @@ nav:
       - "Virtual laboratory: periodic cells, servo, triaxial": lab.md
       - "Specimens: measured": specimens.md
       - "Analysis gallery (stress, strain, fabric, plots)": gallery.md
+      - "Calibration and parameter sweeps": calibration.md
   - Physics and design:
       - Design and modelling decisions: design.md
       - Extending (new contact laws): extending.md
