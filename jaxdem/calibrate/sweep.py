@@ -21,6 +21,7 @@ and the same call shards across them.
 
 from __future__ import annotations
 
+import functools
 from collections.abc import Callable, Mapping, Sequence
 
 import jax
@@ -47,6 +48,18 @@ def _sets(params: Mapping, grid: bool) -> tuple[dict, tuple, dict]:
     if len(set(sizes.values())) != 1:
         raise ValueError(f"sweep(grid=False): every parameter needs the same number of values; got {sizes}")
     return values, (next(iter(sizes.values())),), {k: ("set", v) for k, v in values.items()}
+
+
+@functools.lru_cache(maxsize=32)
+def _batched(fn, names: tuple, with_realisations: bool):
+    """jit(vmap(fn)) over parameter rows (and realisations), cached so that repeated sweeps of one ``fn`` compile once."""
+
+    def one(row, real):
+        return dict(fn({k: row[i] for i, k in enumerate(names)}, real))
+
+    if not with_realisations:
+        return jax.jit(jax.vmap(lambda row: one(row, None)))
+    return jax.jit(jax.vmap(lambda row, reals: jax.vmap(lambda r: one(row, r))(reals), in_axes=(0, None)))
 
 
 def _mesh(devices):
@@ -86,21 +99,14 @@ def sweep(
     if pad:
         batch = np.concatenate([batch, np.repeat(batch[-1:], pad, axis=0)])
 
-    def one(row, real):
-        return dict(fn({k: row[i] for i, k in enumerate(names)}, real))
-
-    if realisations is None:
-        batched = jax.vmap(lambda row: one(row, None))
-        args = ()
-    else:
-        batched = jax.vmap(lambda row, reals: jax.vmap(lambda r: one(row, r))(reals), in_axes=(0, None))
-        args = (realisations,)
+    batched = _batched(fn, tuple(names), realisations is not None)
+    args = () if realisations is None else (realisations,)
     x = jnp.asarray(batch)
     if n_dev > 1:
         x = jax.device_put(x, NamedSharding(mesh, PartitionSpec("batch")))
         replicated = NamedSharding(mesh, PartitionSpec())
         args = tuple(jax.device_put(a, replicated) for a in args)
-    out = jax.jit(batched)(x, *args)
+    out = batched(x, *args)
     out = {k: np.asarray(v)[:b] for k, v in out.items()}
     lead = (names if grid else ["set"]) + ([] if realisations is None else ["realisation"])
     data = {}
