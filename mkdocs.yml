@@ -14,6 +14,7 @@ nav:
       - "Specimens: measured": specimens.md
       - "Analysis gallery (stress, strain, fabric, plots)": gallery.md
       - "Rigid clumps and particle orientations": clumps.md
+      - "Calibration and parameter sweeps": calibration.md
   - Physics and design:
       - Design and modelling decisions: design.md
       - Extending (new contact laws): extending.md
