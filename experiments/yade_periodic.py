@@ -137,8 +137,8 @@ def gas(n: int, seed: int = 0):
     return position, radii, side
 
 
-def time_step(radii) -> float:
-    return DT_FRACTION * float(jd.rayleigh_step(float(np.min(radii)), MATERIAL["density"], MATERIAL["young"], MATERIAL["poisson"]))
+def time_step(radii, young: float = MATERIAL["young"]) -> float:
+    return DT_FRACTION * float(jd.rayleigh_step(float(np.min(radii)), MATERIAL["density"], young, MATERIAL["poisson"]))
 
 
 def run_yade(mode: str, position, radii, side, work: Path) -> dict:
@@ -161,8 +161,7 @@ def jaxdem_scene(position, radii, side, young: float = MATERIAL["young"]):
     mats = jd.Materials.create(young, MATERIAL["poisson"], MATERIAL["density"], friction=MATERIAL["friction"],
                                restitution=MATERIAL["restitution"])
     state = jd.State.create(position, radii, mats, cell=jd.Cell.create([side] * 3))
-    dt = DT_FRACTION * float(jd.rayleigh_step(float(np.min(radii)), MATERIAL["density"], young, MATERIAL["poisson"]))
-    system = jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(dt),
+    system = jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(time_step(radii, young)),
                        damping=jd.LocalDamping(DAMPING))
     return system, state
 
