@@ -93,13 +93,15 @@ def main(argv=None):
 
     # cost of one simulation (all angles) and of one Jacobian, in forward-run equivalents (compiled, warm)
     fwd = jax.jit(lambda u: model(space.to_physical(u)))
-    from jaxdem.calibrate import objective
+    from jaxdem.calibrate import jacobian_and_residual, objective
 
-    res_fn = objective(model, space, curves)[0]
-    jac = jax.jit(jax.jacfwd(res_fn))
-    u0 = jnp.asarray(space.initial())
-    jax.block_until_ready(fwd(u0)), jax.block_until_ready(jac(u0))
-    t_fwd, t_jac = best_time(fwd, u0), best_time(jac, u0)
+    t_fwd = t_jac = float("nan")  # --quick (CI) skips the cost measurement and its extra compilations
+    if not args.quick:
+        res_fn = objective(model, space, curves)[0]
+        jac = jax.jit(jacobian_and_residual(res_fn))  # what calibrate evaluates at each trial point
+        u0 = jnp.asarray(space.initial())
+        jax.block_until_ready(fwd(u0)), jax.block_until_ready(jac(u0))
+        t_fwd, t_jac = best_time(fwd, u0), best_time(jac, u0)
 
     gn = calibrate(model, space, curves, method="gauss-newton", iterations=5 if args.quick else 30, progress=False)
     gn.plot(path=out / "kharaz_fit.png")

@@ -24,7 +24,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from jaxdem.calibrate import Curve, Parameter, ParameterSpace, calibrate, objective
+from jaxdem.calibrate import Curve, Parameter, ParameterSpace, calibrate, jacobian_and_residual, objective
 from jaxdem.calibrate.labtest import drained_triaxial_curves
 from jaxdem.lab import scenes
 
@@ -76,11 +76,13 @@ def main(argv=None):
     curves = [Curve(name, np.asarray(x)[1:], np.asarray(y)[1:]) for name, (x, y) in truth.items()]  # drop eps_a = 0
     space = ParameterSpace([Parameter("E", 3 * TRUE["E"], 1e7, 1e10, log=True), Parameter("mu", TRUE["mu"] / 3, 0.01, 2.0, log=True)])
 
-    res_fn = jax.jit(objective(model, space, curves)[0])
-    jac_fn = jax.jit(jax.jacfwd(objective(model, space, curves)[0]))
-    u0 = jnp.asarray(space.initial())
-    jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
-    t_fwd, t_jac = best_time(res_fn, u0, repeats=3), best_time(jac_fn, u0, repeats=3)
+    t_fwd = t_jac = float("nan")  # --quick (CI) skips the cost measurement and its two extra compilations
+    if not args.quick:
+        res_fn = jax.jit(objective(model, space, curves)[0])
+        jac_fn = jax.jit(jacobian_and_residual(objective(model, space, curves)[0]))  # what calibrate evaluates
+        u0 = jnp.asarray(space.initial())
+        jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
+        t_fwd, t_jac = best_time(res_fn, u0, repeats=5), best_time(jac_fn, u0, repeats=5)
 
     fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12)
     fit.plot(path=out / "twin_fit.png")

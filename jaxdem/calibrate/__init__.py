@@ -15,6 +15,7 @@ See docs/calibration.md.
 from .blackbox import cma_es as cma_es
 from .fit import CalibrationResult as CalibrationResult
 from .fit import calibrate as calibrate
+from .fit import jacobian_and_residual as jacobian_and_residual
 from .fit import gauss_newton_covariance as gauss_newton_covariance
 from .gradients import central_difference as central_difference
 from .gradients import gradient_check as gradient_check

@@ -9,7 +9,9 @@
   J = dr/du by forward mode (``jax.jacfwd``: p tangents, cheap for the few
   parameters of a contact law), step (J^T J + lambda diag J^T J) du = -J^T r,
   lambda divided by 3 on success and multiplied by 4 on failure
-  (Marquardt 1963; Nocedal & Wright 2006 §10.3); each step is also held
+  (Marquardt 1963; Nocedal & Wright 2006 §10.3); a trial point is evaluated
+  with its Jacobian in one pass, so an accepted step costs one Jacobian
+  (``jacobian_at_trial``); each step is also held
   inside a box |du_i| <= ``max_step`` (a trust region in the unconstrained
   parameters: without it a first Gauss-Newton step on a weakly identified
   parameter can land deep in a bound's flat sigmoid tail and stay there --
@@ -150,6 +152,17 @@ def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=
     )
 
 
+def jacobian_and_residual(residual_fn: Callable) -> Callable:
+    """``u -> (J, r)``: the residuals and their forward-mode Jacobian dr/du from one ``jacfwd`` pass
+    (the primal is computed once, beside the p tangents)."""
+
+    def residual_and_aux(u):
+        r = residual_fn(u)
+        return r, r
+
+    return jax.jacfwd(residual_and_aux, has_aux=True)
+
+
 def calibrate(
     model: Callable[[dict], Mapping],
     space: ParameterSpace,
@@ -162,6 +175,7 @@ def calibrate(
     max_step: float = 1.0,
     progress: bool = False,
     callback: Callable[[int, dict, float], None] | None = None,
+    jacobian_at_trial: bool = True,
 ) -> CalibrationResult:
     """Fit ``space``'s parameters so that ``model(theta)`` matches ``curves``.
 
@@ -178,6 +192,11 @@ def calibrate(
       max_step: largest change of any unconstrained parameter in one Levenberg-Marquardt step.
       progress: a tqdm bar with the current loss.
       callback: ``callback(iteration, theta, loss)`` after each iteration.
+      jacobian_at_trial: Levenberg-Marquardt only: evaluate every trial point with its Jacobian in one
+        forward-mode pass (``jacfwd(..., has_aux=True)`` returns J and r together), so an accepted
+        step needs no second pass for its Jacobian; a rejected trial then costs a Jacobian instead of a
+        forward run. Worth it when most trials are accepted (the twin fit: 14 of 15); ``False`` evaluates
+        a trial by a forward run and its Jacobian only once accepted.
     """
     if method not in ("optax", "gauss-newton"):
         raise ValueError(f"method must be 'optax' or 'gauss-newton'; got {method!r}")
@@ -222,15 +241,13 @@ def calibrate(
             costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
         jac = None
     else:
-        jac_fn = jax.jit(jax.jacfwd(residual_fn))
+        jac_and_res = jax.jit(jacobian_and_residual(residual_fn))
         res_fn = jax.jit(residual_fn)
-        r = res_fn(u)
-        counts["forward"] += 1
-        history = [[float(r @ r), *np.asarray(u)]]
-        costs = [[counts["forward"], 0, 0]]
-        lam = damping
-        jac = jac_fn(u)
+        jac, r = jac_and_res(u)
         counts["jacobian"] += 1
+        history = [[float(r @ r), *np.asarray(u)]]
+        costs = [[counts["forward"], 0, counts["jacobian"]]]
+        lam = damping
         for k in range(iterations):
             if history[-1][0] <= tolerance:
                 break
@@ -238,14 +255,21 @@ def calibrate(
             g = jac.T @ r
             step = -jnp.linalg.solve(a + lam * jnp.diag(jnp.maximum(jnp.diag(a), 1e-12 * jnp.max(jnp.diag(a)))), g)
             trial = u + jnp.clip(step, -max_step, max_step)
-            r_new = res_fn(trial)
-            counts["forward"] += 1
+            if jacobian_at_trial:
+                jac_new, r_new = jac_and_res(trial)
+                counts["jacobian"] += 1
+            else:
+                r_new = res_fn(trial)
+                counts["forward"] += 1
             if bool(jnp.isfinite(r_new @ r_new)) and float(r_new @ r_new) < history[-1][0]:
                 u, r, lam = trial, r_new, lam / 3.0
                 history.append([float(r @ r), *np.asarray(u)])
                 costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
-                jac = jac_fn(u)
-                counts["jacobian"] += 1
+                if jacobian_at_trial:
+                    jac = jac_new
+                else:
+                    jac = jac_and_res(u)[0]
+                    counts["jacobian"] += 1
             else:
                 lam *= 4.0
                 if lam > 1e10:
@@ -256,4 +280,4 @@ def calibrate(
     return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs)
 
 
-__all__ = ["CalibrationResult", "calibrate", "gauss_newton_covariance", "predict_at"]
+__all__ = ["CalibrationResult", "calibrate", "gauss_newton_covariance", "jacobian_and_residual", "predict_at"]
