@@ -57,22 +57,38 @@ def clamped_overlap(c: Contact) -> Array:
     return jnp.maximum(c.overlap, OVERLAP_FLOOR * c.radius)
 
 
+# Vector algebra on the last axis (length 2 or 3) is written out component by component. XLA:CPU compiles
+# a reduction over a minor axis of length 3 (jnp.sum(a * b, axis=-1), jnp.linalg.norm, jnp.cross) into a
+# slow inner loop; the written-out form fuses into one elementwise kernel (measured on the contact kernel's
+# pattern of normals, projections, norms and a cross product: 5x faster, docs/performance.md).
+
+
+def dot(a: Array, b: Array) -> Array:
+    """a . b over the last axis (no keepdims): sum_k a_k b_k, written out."""
+    out = a[..., 0] * b[..., 0]
+    for k in range(1, a.shape[-1]):
+        out = out + a[..., k] * b[..., k]
+    return out
+
+
 def cross(a: Array, b: Array) -> Array:
     """a x b for 3-vectors; for 2D, a and b are in-plane and the result is (1,)."""
     if a.shape[-1] == 3:
-        return jnp.cross(a, b)
+        return jnp.stack([a[..., 1] * b[..., 2] - a[..., 2] * b[..., 1],
+                          a[..., 2] * b[..., 0] - a[..., 0] * b[..., 2],
+                          a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0]], axis=-1)
     return (a[..., 0] * b[..., 1] - a[..., 1] * b[..., 0])[..., None]
 
 
 def spin_cross(w: Array, r: Array) -> Array:
     """w x r where w is (3,) in 3D or (1,) (about the out-of-plane axis) in 2D."""
     if r.shape[-1] == 3:
-        return jnp.cross(w, r)
+        return cross(w, r)
     return w[..., 0:1] * jnp.stack([-r[..., 1], r[..., 0]], axis=-1)
 
 
 def _safe_norm(v: Array, valid: Array) -> Array:
-    r2 = jnp.sum(v * v, axis=-1)
+    r2 = dot(v, v)
     return jnp.sqrt(jnp.where(valid, r2, 1.0))
 
 
@@ -84,7 +100,7 @@ def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) 
       dv: relative velocity of the centres v_i - v_j (in a deforming cell it
         includes the affine part -L dx, see :mod:`jaxdem.cell`).
     """
-    valid = valid & (jnp.sum(dx * dx, axis=-1) > 0)
+    valid = valid & (dot(dx, dx) > 0)
     dist = _safe_norm(dx, valid)
     n = dx / dist[..., None]
     overlap = ri + rj - dist
@@ -101,7 +117,7 @@ def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) 
 
 def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation: bool = True) -> Contact:
     """Contact between sphere i and an infinite plane (a rigid, non-rotating body)."""
-    s = jnp.sum((xi - point) * wall_normal, axis=-1)
+    s = dot(xi - point, wall_normal)
     n = -jnp.broadcast_to(wall_normal, jnp.broadcast_shapes(xi.shape, wall_normal.shape))
     overlap = ri - s
     v = vi - wall_velocity

@@ -30,7 +30,7 @@ from jax import Array
 
 from .._pytree import pytree_dataclass
 from ..materials import PairMaterial
-from .geometry import Contact, cross
+from .geometry import Contact, cross, dot
 from .normal import Hertz, LinearSpringDashpot, Thornton
 from .rolling import ConstantTorque, Jiang, RollingSpring
 from .tangential import LinearCoulomb, Mindlin, MindlinDeresiewicz
@@ -131,7 +131,7 @@ class ContactModel:
         if self.tangential is None:
             return fn.energy, jnp.zeros_like(fn.energy)
         k_t = self.tangential.stiffness(c, mat, fn)
-        return fn.energy, jnp.where(c.active, 0.5 * k_t * jnp.sum(history * history, axis=-1), 0.0)
+        return fn.energy, jnp.where(c.active, 0.5 * k_t * dot(history, history), 0.0)
 
     def __call__(self, c: Contact, mat: PairMaterial, history: Array, dt) -> ContactOutput:
         if not self.is_core(c.normal.shape[-1]):

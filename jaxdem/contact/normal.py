@@ -24,7 +24,7 @@ from jax import Array
 from .._pytree import pytree_dataclass, static_field
 from .._validate import require
 from ..materials import PairMaterial
-from .geometry import OVERLAP_FLOOR, Contact, clamped_overlap
+from .geometry import OVERLAP_FLOOR, Contact, clamped_overlap, dot
 
 
 class NormalForce(NamedTuple):
@@ -80,7 +80,7 @@ class LinearSpringDashpot:
     def __call__(self, c: Contact, mat: PairMaterial) -> NormalForce:
         k = jnp.asarray(self.stiffness)
         delta = jnp.maximum(c.overlap, 0.0)
-        rate = jnp.sum(c.velocity * c.normal, axis=-1)
+        rate = dot(c.velocity, c.normal)
         gamma = 2.0 * damping_ratio(mat.restitution) * jnp.sqrt(k * c.mass)
         return _finish(k * delta, gamma * rate, 0.5 * k * delta**2, k * jnp.ones_like(delta), c.active, self.clip_tensile)
 
@@ -122,7 +122,7 @@ class Hertz:
         log_e = jnp.log(mat.restitution)
         beta = log_e / jnp.sqrt(log_e**2 + jnp.pi**2)
         gamma = 2.0 * jnp.sqrt(5.0 / 6.0) * jnp.abs(beta) * jnp.sqrt(s_n * c.mass)
-        rate = jnp.sum(c.velocity * c.normal, axis=-1)
+        rate = dot(c.velocity, c.normal)
         elastic = (2.0 / 3.0) * s_n * delta
         energy = (4.0 / 15.0) * s_n * delta**2
         return _finish(elastic, gamma * rate, energy, s_n, c.active, self.clip_tensile)

@@ -63,7 +63,7 @@ from jax import Array
 from .._pytree import pytree_dataclass
 from .._validate import require
 from ..materials import PairMaterial
-from .geometry import Contact, cross, spin_cross
+from .geometry import Contact, cross, dot, spin_cross
 from .normal import NormalForce
 from .tangential import _norm, _shrink, spring_slider
 
@@ -81,7 +81,7 @@ def rolling_rate(c: Contact) -> Array:
 
 def twisting_rate(c: Contact) -> Array:
     """w_n = (w_i - w_j) . n, (): the relative twisting rate (3D) [rad/s]."""
-    return jnp.sum(c.spin * c.normal, axis=-1)
+    return dot(c.spin, c.normal)
 
 
 def _check_coefficient(name: str, value) -> None:

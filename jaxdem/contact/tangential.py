@@ -45,7 +45,7 @@ from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
 from ..materials import PairMaterial
-from .geometry import Contact, clamped_overlap
+from .geometry import Contact, clamped_overlap, dot
 from .normal import NormalForce, damping_ratio
 
 
@@ -63,7 +63,7 @@ def _tiny(x: Array):
 
 def _norm(v: Array) -> Array:
     """|v| with a finite gradient at v = 0 (returns sqrt(tiny) there)."""
-    return jnp.sqrt(jnp.maximum(jnp.sum(v * v, axis=-1), _tiny(v)))
+    return jnp.sqrt(jnp.maximum(dot(v, v), _tiny(v)))
 
 
 def _shrink(limit: Array, size: Array) -> Array:
@@ -88,7 +88,7 @@ MAX_ROTATION_STRETCH = 10.0
 
 def tangent_part(v: Array, n: Array) -> Array:
     """v - (v.n) n: the part of v in the tangent plane of unit normal n."""
-    return v - jnp.sum(v * n, axis=-1, keepdims=True) * n
+    return v - dot(v, n)[..., None] * n
 
 
 def rotate_into_plane(x: Array, n: Array) -> Array:
@@ -130,7 +130,7 @@ def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: A
     return TangentialForce(
         jnp.where(active, f_spring + f_damp, zero),
         jnp.where(active, xi, zero),
-        jnp.where(c.active, 0.5 * k_t * jnp.sum(xi * xi, axis=-1), 0.0),
+        jnp.where(c.active, 0.5 * k_t * dot(xi, xi), 0.0),
         jnp.where(active, f_spring, zero),
         jnp.where(active, f_damp, zero),
     )
@@ -275,7 +275,7 @@ class MindlinDeresiewicz:
         step = tangent_part(c.velocity, n) * dt
         # a turning point where the increment opposes the current loading direction
         loading = jnp.where(turned[..., None], s - s_r, s)
-        reverse = jnp.sum(step * loading, axis=-1) < 0
+        reverse = dot(step, loading) < 0
         f_now = force(s, s_r, f_r, turned)
         s_r = jnp.where(reverse[..., None], s, s_r)
         f_r = jnp.where(reverse[..., None], f_now, f_r)
