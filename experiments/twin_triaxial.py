@@ -66,7 +66,7 @@ def main(argv=None):
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
     n, n_iso, n_shear, every, rate = (24, 200, 600, 50, 8.0) if args.quick else (64, 400, 2400, 100, 6.0)
-    iterations = min(args.iterations, 8) if args.quick else args.iterations
+    iterations = min(args.iterations, 5) if args.quick else args.iterations
     t0 = time.perf_counter()
     system, lab = specimen(n)
     t_prep = time.perf_counter() - t0

@@ -53,7 +53,7 @@ from jax import Array
 
 from ._pytree import pytree_dataclass, static_field
 from ._validate import require
-from .contact.geometry import cross, sphere_sphere
+from .contact.geometry import cross, dot, sphere_sphere
 from .contact.tangential import _norm, rotate_into_plane, tangent_part
 from .state import State
 
@@ -216,14 +216,14 @@ def bond_forces(law, bonds: BondState, state: State, dt):
     n = c.normal
     rb, area, inertia, polar = law.section(state.radius[i], state.radius[j], dim)
     kn, ks = jnp.asarray(law.normal_stiffness), jnp.asarray(law.shear_stiffness)
-    fn = bonds.normal_force - kn * area * jnp.sum(c.velocity * n, axis=-1) * dt
+    fn = bonds.normal_force - kn * area * dot(c.velocity, n) * dt
     fs = rotate_into_plane(bonds.shear_force, n) - (ks * area)[:, None] * tangent_part(c.velocity, n) * dt
     mb, mt = bonds.bending, bonds.twisting
     sigma, tau = fn / area, _norm(fs) / area
     if law.moments:
         if dim == 3:
             mb = rotate_into_plane(mb, n) - (kn * inertia)[:, None] * tangent_part(c.spin, n) * dt
-            mt = mt - ks * polar * jnp.sum(c.spin * n, axis=-1) * dt
+            mt = mt - ks * polar * dot(c.spin, n) * dt
             tau = tau + jnp.abs(mt) * rb / polar
         else:
             mb = mb - (kn * inertia)[:, None] * c.spin * dt

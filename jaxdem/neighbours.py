@@ -44,6 +44,7 @@ from jax import Array
 from jax_md import partition, space
 
 from ._pytree import pytree_dataclass, static_field
+from .contact.geometry import dot
 
 
 @pytree_dataclass
@@ -236,7 +237,7 @@ def _candidates(nb: CellList, x: Array, shape: Array | None):
     d = xj - x[:, None, :]
     if shape is not None:
         d = (d - jnp.round(d)) @ shape.T
-    in_range = (cand < n) & (cand != jnp.arange(n)[:, None]) & (jnp.sum(d * d, axis=-1) < nb.reach**2)
+    in_range = (cand < n) & (cand != jnp.arange(n)[:, None]) & (dot(d, d) < nb.reach**2)
     return cand, in_range, cell_full
 
 
@@ -307,12 +308,12 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell) -> tuple[
         du = x - nb.reference_position
         du = (du - jnp.round(du)) @ cell.shape.T
         strain = cell.shape @ jnp.linalg.inv(nb.reference_shape) - jnp.eye(cell.dim, dtype=x.dtype)
-        drift = 2.0 * jnp.sqrt(jnp.max(jnp.sum(du * du, axis=-1))) + jnp.sqrt(jnp.sum(strain * strain)) * nb.reach
+        drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du))) + jnp.sqrt(jnp.sum(strain * strain)) * nb.reach
         shape = cell.shape
     else:
         x, shape = position, None
         du = x - nb.reference_position
-        drift = 2.0 * jnp.sqrt(jnp.max(jnp.sum(du * du, axis=-1)))
+        drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du)))
     rebuild = _any_in_batch(drift > nb.skin)
 
     def rebuilt(args):
@@ -470,7 +471,7 @@ def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, 
     du = s - inner.reference_position
     du = (du - jnp.round(du)) @ cell.shape.T
     strain = cell.shape @ jnp.linalg.inv(nbrs.reference_shape) - jnp.eye(cell.dim)
-    drift = 2.0 * jnp.sqrt(jnp.max(jnp.sum(du * du, axis=-1))) + jnp.sqrt(jnp.sum(strain * strain)) * reach
+    drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du))) + jnp.sqrt(jnp.sum(strain * strain)) * reach
     # a reference half a cell away makes jax-md rebuild on this update
     forced = inner.set(reference_position=jnp.where(drift > skin, jnp.mod(inner.reference_position + 0.5, 1.0), inner.reference_position))
     new_inner = forced.update(s, box=cell.shape)

@@ -28,7 +28,7 @@ def test_twin_triaxial_quick(tmp_path):
     s = notebook("twin_triaxial").main(["--quick", "--out", str(tmp_path)])
     loss = s["loss_history"]
     assert loss[-1] < loss[0]
-    # a smoke test at reduced size (8 iterations): both parameters move from the factor-3-off start towards the
+    # a smoke test at reduced size (5 iterations): both parameters move from the factor-3-off start towards the
     # hidden values; the full-size run (docs/calibration.md) recovers them to 1e-7
     assert abs(np.log(s["params"]["E"] / 1e8)) < np.log(3) and abs(np.log(s["params"]["mu"] / 0.3)) < np.log(3)
 

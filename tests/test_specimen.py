@@ -293,7 +293,9 @@ def _periodic_specimen(seed, n=120, fraction=0.3):
 def periodic_pair():
     """The same random gas compacted to 100 kPa in its periodic cell, frictionless (dense) and with mu = 0.5 (loose)."""
     system, state = _periodic_specimen(3, n=60)  # measured: e = 0.51 (mu = 0) and 0.70 (mu = 0.5)
-    return {mu: compact.compact_periodic(system, state, 1e5, friction=mu, strain_per_step=5e-5) for mu in (0.0, 0.5)}
+    # a list sized for the dense end state (fraction 0.3 -> ~0.65) from the start: one compilation, no reallocation
+    search = jd.NeighbourSearch.for_particles(state.position, state.radius, cell=state.cell, capacity_multiplier=3.5)
+    return {mu: compact.compact_periodic(system, state, 1e5, friction=mu, strain_per_step=5e-5, search=search) for mu in (0.0, 0.5)}
 
 
 def test_periodic_compaction_reaches_the_target_stress_dense_and_loose(periodic_pair):

@@ -46,13 +46,14 @@ from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
 from .._validate import require
+from ..contact.geometry import dot
 from ..forces import branch_vectors
 from ..simulate import SimState, advance
 from .quasistatic import unbalanced_force_ratio
 from .stress import (
     boundary_stress,
     box_extent,
-    contact_stress,
+    contact_stress_from_branches,
     elastic_force,
     face_areas,
 )
@@ -128,17 +129,17 @@ def measure(state, idx: Array, particle, wall=None, wall_force=None) -> Measurem
     every step (seen with e = 0.5). At equilibrium both are the same.
     """
     wall_pair = None if wall is None else wall.force
-    sigma_c = contact_stress(state, idx, particle.force, wall_pair)
+    d = branch_vectors(state, idx)[0]  # gathered once for every stress below
+    sigma_c = contact_stress_from_branches(state, d, particle.force, wall_pair)
     active = particle.normal_stiffness > 0
     contacts = jnp.sum(active) // 2
     # a diagnostic only: no derivative (|f| of an empty slot has a 0/0 gradient that would poison grad/jvp)
     unbalanced = unbalanced_force_ratio(*jax.lax.stop_gradient((particle.force, wall_pair)))
     if state.cell is not None:
-        d = branch_vectors(state, idx)[0]
         # floor sqrt(tiny), not tiny: the derivative of d^4 / d2 divides by d2^2, which must not underflow (padding slots have d = 0)
-        d2 = jnp.maximum(jnp.sum(d * d, axis=-1, keepdims=True), jnp.sqrt(jnp.finfo(d.dtype).tiny))
+        d2 = jnp.maximum(dot(d, d), jnp.sqrt(jnp.finfo(d.dtype).tiny))[..., None]
         stiffness = 0.5 * jnp.einsum("nk,nki->i", particle.normal_stiffness, d**4 / d2) / state.cell.volume()
-        elastic = jnp.diagonal(contact_stress(state, idx, elastic_force(particle)))
+        elastic = jnp.diagonal(contact_stress_from_branches(state, d, elastic_force(particle)))
         return Measurement(sigma_c, elastic, sigma_c, stiffness, contacts, unbalanced)
     walls = state.walls
     upper_k = jnp.sum(wall.normal_stiffness, axis=0)[1::2]  # (dim,) contacts with the upper walls

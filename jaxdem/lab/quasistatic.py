@@ -22,20 +22,21 @@ import numpy as np
 from jax import Array
 
 from .._validate import require
+from ..contact.geometry import dot
 
 
 def unbalanced_force_ratio(particle_force: Array, wall_force: Array | None = None) -> Array:
     """mean_p |sum_c f_c| / mean_c |f_c| from per-slot contact forces (N, K, dim) (and (N, W, dim))."""
     net = jnp.sum(particle_force, axis=1)
-    mags = jnp.linalg.norm(particle_force, axis=-1)
+    mags = jnp.sqrt(dot(particle_force, particle_force))
     count = jnp.sum(mags > 0)
     total = jnp.sum(mags)
     if wall_force is not None:
         net = net + jnp.sum(wall_force, axis=1)
-        wm = jnp.linalg.norm(wall_force, axis=-1)
+        wm = jnp.sqrt(dot(wall_force, wall_force))
         count, total = count + jnp.sum(wm > 0), total + jnp.sum(wm)
     mean_contact = total / jnp.maximum(count, 1)
-    return jnp.mean(jnp.linalg.norm(net, axis=-1)) / jnp.maximum(mean_contact, jnp.finfo(net.dtype).tiny)
+    return jnp.mean(jnp.sqrt(dot(net, net))) / jnp.maximum(mean_contact, jnp.finfo(net.dtype).tiny)
 
 
 def inertial_number(shear_rate, diameter, density, pressure):

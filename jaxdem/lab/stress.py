@@ -35,6 +35,7 @@ from typing import NamedTuple
 import jax.numpy as jnp
 from jax import Array
 
+from ..contact.geometry import dot
 from ..forces import branch_vectors
 
 
@@ -53,12 +54,17 @@ def contact_stress(state, idx: Array, particle_force: Array, wall_force: Array |
       wall_force: (N, W, dim) force of each wall on each particle, or ``None``.
       volume: V [m^3]; default the cell volume det h, or the wall box's volume.
     """
+    return contact_stress_from_branches(state, branch_vectors(state, idx)[0], particle_force, wall_force, volume, thickness)
+
+
+def contact_stress_from_branches(state, d: Array, particle_force: Array, wall_force: Array | None = None, volume=None,
+                                 thickness=None) -> Array:
+    """:func:`contact_stress` with the (N, K, dim) branch vectors ``d`` already gathered (one gather for several stresses)."""
     volume = _volume(state, thickness) if volume is None else volume
-    d = branch_vectors(state, idx)[0]
     sigma = -0.5 * jnp.einsum("nki,nkj->ij", particle_force, d)
     if wall_force is not None:
         walls = state.walls
-        s = jnp.sum((state.position[:, None] - walls.point[None]) * walls.normal[None], axis=-1)  # (N, W) distance
+        s = dot(state.position[:, None] - walls.point[None], walls.normal[None])  # (N, W) distance
         arm = -s[..., None] * walls.normal[None]  # centre -> contact point
         sigma = sigma - jnp.einsum("nwi,nwj->ij", wall_force, arm)
     return sigma / volume

@@ -46,6 +46,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ..contact.geometry import dot
 from ..forces import interactions
 from ..neighbours import NeighbourSearch
 from ..simulate import SimState, System, init, reallocate, run
@@ -93,12 +94,12 @@ def _measures(system, sim: SimState):
     state = sim.state
     inter = interactions(system, state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
     pc = inter.particle
-    contact = jnp.linalg.norm(pc.force, axis=-1)
+    contact = jnp.sqrt(dot(pc.force, pc.force))
     in_contact = pc.overlap > 0
     n_contacts = jnp.sum(in_contact)
     mean_contact = jnp.sum(jnp.where(in_contact, contact, 0.0)) / jnp.maximum(n_contacts, 1)
     free = ~state.driven
-    mean_net = jnp.sum(jnp.where(free, jnp.linalg.norm(state.force, axis=-1), 0.0)) / jnp.maximum(jnp.sum(free), 1)
+    mean_net = jnp.sum(jnp.where(free, jnp.sqrt(dot(state.force, state.force)), 0.0)) / jnp.maximum(jnp.sum(free), 1)
     ratio = jnp.where(n_contacts > 0, mean_net / jnp.maximum(mean_contact, 1e-300), jnp.inf)
     j = jnp.where(sim.neighbours.idx < state.count, sim.neighbours.idx, 0)
     r_pair = jnp.minimum(state.radius[:, None], state.radius[j])
