@@ -134,16 +134,16 @@ def gauss_newton_covariance(jacobian, residuals, transform_jacobian=None) -> np.
     return cov
 
 
-def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None, costs=None) -> CalibrationResult:
+def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None, costs=None, residual=None) -> CalibrationResult:
+    """The result at ``u``; ``jacobian`` and ``residual`` at ``u`` are reused when the fit has them."""
     final_costs = np.array(costs, dtype=float) if costs is not None else None
-    if jacobian is None:
-        jacobian = jax.jacfwd(residual_fn)(jnp.asarray(u))
+    if jacobian is None or residual is None:  # one compiled pass gives both
+        jacobian, residual = jax.jit(jacobian_and_residual(residual_fn))(jnp.asarray(u))
         counts["jacobian"] += 1
-    r = residual_fn(jnp.asarray(u))
-    counts["forward"] += 1
+    r = residual
     cov = gauss_newton_covariance(jacobian, r, space.transform_jacobian(u))
     theta = {k: float(v) for k, v in space.to_physical(jnp.asarray(u)).items()}
-    prediction = {k: tuple(np.asarray(a) for a in v) for k, v in model(space.to_physical(jnp.asarray(u))).items()}
+    prediction = {k: tuple(np.asarray(a) for a in v) for k, v in jax.jit(model)(space.to_physical(jnp.asarray(u))).items()}
     hist = np.array(history)
     params_history = {name: np.array([float(space.parameters[i].to_physical(h[i])) for h in hist[:, 1:]]) for i, name in enumerate(space.names)}
     return CalibrationResult(
@@ -239,7 +239,7 @@ def calibrate(
             history.append([float(loss_fn(u)), *np.asarray(u)])
             counts["forward"] += 1
             costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
-        jac = None
+        jac = r = None
     else:
         jac_and_res = jax.jit(jacobian_and_residual(residual_fn))
         res_fn = jax.jit(residual_fn)
@@ -277,7 +277,7 @@ def calibrate(
             report(k, history[-1][0])
     if bar is not None:
         bar.close()
-    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs)
+    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs, r)
 
 
 __all__ = ["CalibrationResult", "calibrate", "gauss_newton_covariance", "jacobian_and_residual", "predict_at"]
