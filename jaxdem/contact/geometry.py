@@ -26,6 +26,7 @@ from __future__ import annotations
 
 from typing import NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
@@ -63,12 +64,26 @@ def clamped_overlap(c: Contact) -> Array:
 # pattern of normals, projections, norms and a cross product: 5x faster, docs/performance.md).
 
 
+@jax.custom_jvp
 def dot(a: Array, b: Array) -> Array:
-    """a . b over the last axis (no keepdims): sum_k a_k b_k, written out."""
+    """a . b over the last axis (no keepdims): sum_k a_k b_k, written out.
+
+    Its tangent is the reduction form (``custom_jvp``): differentiated, the
+    written-out form made forward-mode Jacobians through a lab rollout 2x
+    slower (measured on the twin calibration), while the reduction form
+    keeps them at their old cost.
+    """
     out = a[..., 0] * b[..., 0]
     for k in range(1, a.shape[-1]):
         out = out + a[..., k] * b[..., k]
     return out
+
+
+@dot.defjvp
+def _dot_jvp(primals, tangents):
+    a, b = primals
+    ta, tb = tangents
+    return dot(a, b), jnp.sum(ta * b + a * tb, axis=-1)
 
 
 def cross(a: Array, b: Array) -> Array:
