@@ -41,6 +41,15 @@ def best_time(fn, *args, repeats=5) -> float:
     return min(times)
 
 
+def cost_ratio(slow, fast, *args, repeats=5) -> tuple[float, float]:
+    """(t_fast, t_slow): fastest warm calls of two functions timed alternately, so both see the same machine load."""
+    t_slow, t_fast = [], []
+    for _ in range(repeats):
+        t_fast.append(best_time(fast, *args, repeats=1))
+        t_slow.append(best_time(slow, *args, repeats=1))
+    return min(t_fast), min(t_slow)
+
+
 def load():
     rows = [line.split(",") for line in DATA.read_text().splitlines() if line and not line.startswith("#")][1:]
     out = {}
@@ -101,7 +110,7 @@ def main(argv=None):
         jac = jax.jit(jacobian_and_residual(res_fn))  # what calibrate evaluates at each trial point
         u0 = jnp.asarray(space.initial())
         jax.block_until_ready(fwd(u0)), jax.block_until_ready(jac(u0))
-        t_fwd, t_jac = best_time(fwd, u0), best_time(jac, u0)
+        t_fwd, t_jac = cost_ratio(jac, fwd, u0)
 
     gn = calibrate(model, space, curves, method="gauss-newton", iterations=5 if args.quick else 30, progress=False)
     gn.plot(path=out / "kharaz_fit.png")

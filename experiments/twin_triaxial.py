@@ -29,7 +29,7 @@ from jaxdem.calibrate.labtest import drained_triaxial_curves
 from jaxdem.lab import scenes
 
 sys.path.insert(0, str(Path(__file__).resolve().parent))
-from kharaz_fit import best_time
+from kharaz_fit import cost_ratio
 
 jax.config.update("jax_enable_x64", True)
 HERE = Path(__file__).resolve().parent
@@ -82,7 +82,7 @@ def main(argv=None):
         jac_fn = jax.jit(jacobian_and_residual(objective(model, space, curves)[0]))  # what calibrate evaluates
         u0 = jnp.asarray(space.initial())
         jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
-        t_fwd, t_jac = best_time(res_fn, u0, repeats=5), best_time(jac_fn, u0, repeats=5)
+        t_fwd, t_jac = cost_ratio(jac_fn, res_fn, u0, repeats=7)  # alternated: both timed under the same load
 
     fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12)
     fit.plot(path=out / "twin_fit.png")

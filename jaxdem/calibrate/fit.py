@@ -9,9 +9,9 @@
   J = dr/du by forward mode (``jax.jacfwd``: p tangents, cheap for the few
   parameters of a contact law), step (J^T J + lambda diag J^T J) du = -J^T r,
   lambda divided by 3 on success and multiplied by 4 on failure
-  (Marquardt 1963; Nocedal & Wright 2006 §10.3); a trial point is evaluated
-  with its Jacobian in one pass, so an accepted step costs one Jacobian
-  (``jacobian_at_trial``); each step is also held
+  (Marquardt 1963; Nocedal & Wright 2006 §10.3); after an accepted step the
+  next trial is evaluated with its Jacobian in one pass, so an accepted step
+  costs one Jacobian (``jacobian_at_trial``); each step is also held
   inside a box |du_i| <= ``max_step`` (a trust region in the unconstrained
   parameters: without it a first Gauss-Newton step on a weakly identified
   parameter can land deep in a bound's flat sigmoid tail and stay there --
@@ -192,11 +192,11 @@ def calibrate(
       max_step: largest change of any unconstrained parameter in one Levenberg-Marquardt step.
       progress: a tqdm bar with the current loss.
       callback: ``callback(iteration, theta, loss)`` after each iteration.
-      jacobian_at_trial: Levenberg-Marquardt only: evaluate every trial point with its Jacobian in one
-        forward-mode pass (``jacfwd(..., has_aux=True)`` returns J and r together), so an accepted
-        step needs no second pass for its Jacobian; a rejected trial then costs a Jacobian instead of a
-        forward run. Worth it when most trials are accepted (the twin fit: 14 of 15); ``False`` evaluates
-        a trial by a forward run and its Jacobian only once accepted.
+      jacobian_at_trial: Levenberg-Marquardt only: after an accepted step, evaluate the next trial point
+        with its Jacobian in one forward-mode pass (``jacfwd(..., has_aux=True)`` returns J and r
+        together), so an accepted step needs no second pass for its Jacobian; after a rejection the next
+        trial is a forward run (rejections come in runs near the optimum). ``False``: every trial is a
+        forward run and the Jacobian is computed once a step is accepted.
     """
     if method not in ("optax", "gauss-newton"):
         raise ValueError(f"method must be 'optax' or 'gauss-newton'; got {method!r}")
@@ -248,6 +248,7 @@ def calibrate(
         history = [[float(r @ r), *np.asarray(u)]]
         costs = [[counts["forward"], 0, counts["jacobian"]]]
         lam = damping
+        accepted = True  # rejections cluster (near the optimum, at the loss's rounding floor): after one, trials are forward runs
         for k in range(iterations):
             if history[-1][0] <= tolerance:
                 break
@@ -255,17 +256,19 @@ def calibrate(
             g = jac.T @ r
             step = -jnp.linalg.solve(a + lam * jnp.diag(jnp.maximum(jnp.diag(a), 1e-12 * jnp.max(jnp.diag(a)))), g)
             trial = u + jnp.clip(step, -max_step, max_step)
-            if jacobian_at_trial:
+            with_jacobian = jacobian_at_trial and accepted
+            if with_jacobian:
                 jac_new, r_new = jac_and_res(trial)
                 counts["jacobian"] += 1
             else:
                 r_new = res_fn(trial)
                 counts["forward"] += 1
-            if bool(jnp.isfinite(r_new @ r_new)) and float(r_new @ r_new) < history[-1][0]:
+            accepted = bool(jnp.isfinite(r_new @ r_new)) and float(r_new @ r_new) < history[-1][0]
+            if accepted:
                 u, r, lam = trial, r_new, lam / 3.0
                 history.append([float(r @ r), *np.asarray(u)])
                 costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
-                if jacobian_at_trial:
+                if with_jacobian:
                     jac = jac_new
                 else:
                     jac = jac_and_res(u)[0]
