@@ -1,6 +1,7 @@
 """Parameter transforms, the curve loss, the Gauss-Newton covariance (closed form on a linear model), the
 fitting loops and CMA-ES on a toy model."""
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import optax
@@ -119,3 +120,32 @@ def test_result_plot(tmp_path):
     fig = res.plot(path=tmp_path / "fit.png")
     assert (tmp_path / "fit.png").stat().st_size > 1000
     assert len(fig.axes) == 1
+
+
+def test_trial_jacobian_gives_the_same_fit_for_fewer_passes():
+    x = np.linspace(0.0, 1.0, 20)
+    curve = Curve("y", x, 2.0 * np.exp(-1.5 * x))
+    space = ParameterSpace([Parameter("a", 1.0, log=True), Parameter("b", 0.5, log=True)])
+
+    def model(theta):
+        xs = jnp.asarray(x)
+        return {"y": (xs, theta["a"] * jnp.exp(-theta["b"] * xs))}
+
+    fast = calibrate(model, space, [curve], method="gauss-newton", iterations=30, jacobian_at_trial=True)
+    slow = calibrate(model, space, [curve], method="gauss-newton", iterations=30, jacobian_at_trial=False)
+    np.testing.assert_allclose([fast.params["a"], fast.params["b"]], [2.0, 1.5], rtol=1e-6)
+    np.testing.assert_allclose(fast.loss_history, slow.loss_history, rtol=1e-10, atol=1e-30)  # the same iterates
+    f, s = fast.evaluations, slow.evaluations
+    assert f["forward"] + f["jacobian"] < s["forward"] + s["jacobian"]
+
+
+def test_written_out_dot_has_the_reduction_tangent():
+    from jaxdem.contact.geometry import dot
+
+    a, b = jnp.asarray(np.random.default_rng(0).normal(size=(5, 3))), jnp.asarray(np.random.default_rng(1).normal(size=(5, 3)))
+    ta, tb = a[::-1], b[::-1]
+    np.testing.assert_allclose(dot(a, b), jnp.sum(a * b, axis=-1), rtol=1e-14)
+    got = jax.jvp(dot, (a, b), (ta, tb))[1]
+    np.testing.assert_allclose(got, jnp.sum(ta * b + a * tb, axis=-1), rtol=1e-14)
+    g = jax.grad(lambda a: jnp.sum(dot(a, b) ** 2))(a)
+    np.testing.assert_allclose(g, 2 * jnp.sum(a * b, axis=-1)[:, None] * b, rtol=1e-13)
