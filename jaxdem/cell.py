@@ -106,26 +106,61 @@ class Cell:
 
     def widths(self) -> Array:
         """Perpendicular widths of the cell, (dim,): the distance between opposite faces [m]."""
-        inv = jnp.linalg.inv(self.shape)
-        return 1.0 / jnp.linalg.norm(inv, axis=1)
+        inv = inverse(self.shape)
+        return 1.0 / jnp.sqrt(jnp.sum(inv * inv, axis=1))
 
     def fractional(self, x: Array) -> Array:
         """s = h^-1 x, wrapped into [0, 1)."""
-        s = x @ jnp.linalg.inv(self.shape).T
+        s = transform(inverse(self.shape), x)
         return s - jnp.floor(s)
 
     def minimum_image(self, dx: Array) -> Array:
         """The nearest image of displacement(s) ``dx`` (..., dim): h (ds - round(ds))."""
-        ds = dx @ jnp.linalg.inv(self.shape).T
-        return (ds - jnp.round(ds)) @ self.shape.T
+        ds = transform(inverse(self.shape), dx)
+        return transform(self.shape, ds - jnp.round(ds))
 
     def affine_velocity(self, dx: Array) -> Array:
         """L dx: the homogeneous-flow velocity difference across ``dx`` (..., dim)."""
-        return dx @ self.velocity_gradient.T
+        return transform(self.velocity_gradient, dx)
 
     def deformed(self, dt) -> Cell:
         """The cell after dt: h <- exp(dt L) h (keeps det h = exp(dt tr L) det h)."""
         return self.replace(shape=step_exponential(dt * self.velocity_gradient) @ self.shape)
+
+
+def inverse(h: Array) -> Array:
+    """h^-1 of a (dim, dim) matrix, dim <= 3, in closed form (adjugate / determinant).
+
+    XLA:CPU runs ``jnp.linalg.inv`` as LAPACK calls (an LU factorisation and
+    triangular solves) whose fixed cost dominates for a 2x2 or 3x3 cell
+    matrix, and forward-mode tangents add more solves; written out it is a
+    handful of fused multiplications (docs/performance.md).
+    """
+    dim = h.shape[-1]
+    if dim == 1:
+        return 1.0 / h
+    if dim == 2:
+        det = h[0, 0] * h[1, 1] - h[0, 1] * h[1, 0]
+        return jnp.stack([jnp.stack([h[1, 1], -h[0, 1]]), jnp.stack([-h[1, 0], h[0, 0]])]) / det
+    if dim != 3:
+        raise ValueError(f"inverse: the cell matrix must be 1x1, 2x2 or 3x3; got {h.shape}")
+    cof = jnp.stack([  # cof[a, b] = cofactor of h[b, a] (the adjugate)
+        jnp.stack([h[1, 1] * h[2, 2] - h[1, 2] * h[2, 1], h[0, 2] * h[2, 1] - h[0, 1] * h[2, 2], h[0, 1] * h[1, 2] - h[0, 2] * h[1, 1]]),
+        jnp.stack([h[1, 2] * h[2, 0] - h[1, 0] * h[2, 2], h[0, 0] * h[2, 2] - h[0, 2] * h[2, 0], h[0, 2] * h[1, 0] - h[0, 0] * h[1, 2]]),
+        jnp.stack([h[1, 0] * h[2, 1] - h[1, 1] * h[2, 0], h[0, 1] * h[2, 0] - h[0, 0] * h[2, 1], h[0, 0] * h[1, 1] - h[0, 1] * h[1, 0]]),
+    ])
+    det = h[0, 0] * cof[0, 0] + h[0, 1] * cof[1, 0] + h[0, 2] * cof[2, 0]
+    return cof / det
+
+
+def transform(m: Array, v: Array) -> Array:
+    """m v for every vector of ``v`` (..., dim), i.e. ``v @ m.T``, written out over the dim x dim entries of m.
+
+    A matrix product of many short vectors with a 2x2 or 3x3 matrix is a
+    slow contraction on XLA:CPU; written out it fuses with its neighbours.
+    """
+    dim = m.shape[-1]
+    return jnp.stack([sum(m[a, b] * v[..., b] for b in range(dim)) for a in range(dim)], axis=-1)
 
 
 #: order of the Taylor series of exp(dt L); its remainder is below |dt L|^9 / 9! (< 1e-16 for |dt L| < 0.02)
@@ -151,10 +186,10 @@ def drift(position: Array, velocity: Array, cell: Cell, dt) -> tuple[Array, Cell
 
     Returns the new positions, wrapped into the new cell, and the new cell.
     """
-    s = (position + dt * velocity) @ jnp.linalg.inv(cell.shape).T
+    s = transform(inverse(cell.shape), position + dt * velocity)
     s = s - jnp.floor(s)
     new = cell.deformed(dt)
-    return s @ new.shape.T, new
+    return transform(new.shape, s), new
 
 
 def check(cell: Cell, reach: float) -> None:

@@ -44,6 +44,7 @@ from jax import Array
 from jax_md import partition, space
 
 from ._pytree import pytree_dataclass, static_field
+from .cell import inverse, transform
 from .contact.geometry import dot
 
 
@@ -236,7 +237,7 @@ def _candidates(nb: CellList, x: Array, shape: Array | None):
     xj = jnp.concatenate([x, x[:1]])[cand]
     d = xj - x[:, None, :]
     if shape is not None:
-        d = (d - jnp.round(d)) @ shape.T
+        d = transform(shape, d - jnp.round(d))
     in_range = (cand < n) & (cand != jnp.arange(n)[:, None]) & (dot(d, d) < nb.reach**2)
     return cand, in_range, cell_full
 
@@ -251,7 +252,8 @@ def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
     idx = jnp.full((n, k + 1), n, jnp.int32).at[jnp.arange(n)[:, None], slot].set(cand)[:, :k]
     too_fine = jnp.array(False)
     if shape is not None:  # every grid cell must stay at least `reach` wide (axes of < 3 cells search all of theirs)
-        widths = 1.0 / jnp.linalg.norm(jnp.linalg.inv(shape), axis=1)
+        inv = inverse(shape)
+        widths = 1.0 / jnp.sqrt(jnp.sum(inv * inv, axis=1))
         grid = np.asarray(nb.grid)
         too_fine = jnp.any((widths / jnp.asarray(grid, widths.dtype) < nb.reach) & jnp.asarray(grid >= 3))
     # the flags stay set until the runner reallocates (a later build that fits does not clear them)
@@ -306,8 +308,8 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell) -> tuple[
     if nb.periodic:
         x = cell.fractional(position)
         du = x - nb.reference_position
-        du = (du - jnp.round(du)) @ cell.shape.T
-        strain = cell.shape @ jnp.linalg.inv(nb.reference_shape) - jnp.eye(cell.dim, dtype=x.dtype)
+        du = transform(cell.shape, du - jnp.round(du))
+        strain = cell.shape @ inverse(nb.reference_shape) - jnp.eye(cell.dim, dtype=x.dtype)
         drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du))) + jnp.sqrt(jnp.sum(strain * strain)) * nb.reach
         shape = cell.shape
     else:
@@ -469,8 +471,8 @@ def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, 
     s = cell.fractional(position)
     inner = nbrs.inner
     du = s - inner.reference_position
-    du = (du - jnp.round(du)) @ cell.shape.T
-    strain = cell.shape @ jnp.linalg.inv(nbrs.reference_shape) - jnp.eye(cell.dim)
+    du = transform(cell.shape, du - jnp.round(du))
+    strain = cell.shape @ inverse(nbrs.reference_shape) - jnp.eye(cell.dim)
     drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du))) + jnp.sqrt(jnp.sum(strain * strain)) * reach
     # a reference half a cell away makes jax-md rebuild on this update
     forced = inner.set(reference_position=jnp.where(drift > skin, jnp.mod(inner.reference_position + 0.5, 1.0), inner.reference_position))

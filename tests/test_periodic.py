@@ -158,3 +158,18 @@ def test_bad_cells_are_refused():
     mats = jd.Materials.create(**MATS)
     with pytest.raises(ValueError, match="cannot be combined"):
         jd.State.create(np.zeros((1, 3)), R, mats, walls=jd.box_walls(np.zeros(3), np.ones(3)), cell=Cell.create([1.0, 1.0, 1.0]))
+
+
+@pytest.mark.parametrize("dim", [1, 2, 3])
+def test_closed_form_inverse_and_transform_match_linalg(dim):
+    """cell.inverse (adjugate) and cell.transform (written-out m v) equal numpy's inv and v @ m.T."""
+    from jaxdem.cell import inverse, transform
+
+    rng = np.random.default_rng(dim)
+    m = rng.normal(size=(dim, dim)) + 3 * np.eye(dim)
+    v = rng.normal(size=(5, 4, dim))
+    np.testing.assert_allclose(np.asarray(inverse(jnp.asarray(m))), np.linalg.inv(m), rtol=1e-13, atol=1e-14)
+    np.testing.assert_allclose(np.asarray(transform(jnp.asarray(m), jnp.asarray(v))), v @ m.T, rtol=1e-13, atol=1e-14)
+    g = jax.jacfwd(lambda a: inverse(a))(jnp.asarray(m))  # d(m^-1)/dm = -m^-1 dm m^-1
+    mi = np.linalg.inv(m)
+    np.testing.assert_allclose(np.asarray(g), -np.einsum("ik,lj->ijkl", mi, mi), rtol=1e-12, atol=1e-13)
