@@ -90,6 +90,8 @@ def impact_model(angles_deg, dt_fraction=0.01):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="reduced size for CI (coarser dt, fewer iterations)")
+    ap.add_argument("--jacobian-update", choices=["exact", "broyden"], default="broyden",
+                    help="Levenberg-Marquardt Jacobians: exact at every accepted point, or Broyden secant updates between exact ones")
     ap.add_argument("--out", default=str(HERE / "results" / "kharaz"))
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -112,7 +114,7 @@ def main(argv=None):
         jax.block_until_ready(fwd(u0)), jax.block_until_ready(jac(u0))
         t_fwd, t_jac = cost_ratio(jac, fwd, u0)
 
-    gn = calibrate(model, space, curves, method="gauss-newton", iterations=5 if args.quick else 30, progress=False)
+    gn = calibrate(model, space, curves, method="gauss-newton", iterations=5 if args.quick else 30, progress=False, jacobian_update=args.jacobian_update)
     gn.plot(path=out / "kharaz_fit.png")
     sims_gn = gn.evaluations["forward"] + gn.evaluations["jacobian"] * t_jac / t_fwd
     bb = cma_es(model, space, curves, sigma0=0.5, max_evaluations=48 if args.quick else 3000, tolerance=gn.loss * 1.0001, population=8)
@@ -122,7 +124,7 @@ def main(argv=None):
                           "cma_es": bb.simulations_to_reach(best * (1 + tol))} for tol in (1e-2, 1e-4)}
     rms = {c.name: float(np.sqrt(np.mean((np.interp(c.x, *gn.prediction[c.name]) - c.y) ** 2))) for c in curves}
     summary = {
-        "steps_per_impact": n, "params": gn.params, "std": gn.std, "loss": gn.loss, "rms_error": rms,
+        "steps_per_impact": n, "jacobian_update": args.jacobian_update, "params": gn.params, "std": gn.std, "loss": gn.loss, "rms_error": rms,
         "evaluations": gn.evaluations, "jacobian_cost_in_forward_runs": t_jac / t_fwd, "simulation_equivalents": sims_gn,
         "wall_time_s": gn.wall_time, "simulations_to_reach_loss_within": reach,
         "cma_es": {"params": bb.params, "loss": bb.loss, "simulations": bb.evaluations["forward"], "wall_time_s": bb.wall_time,

@@ -61,6 +61,8 @@ def main(argv=None):
     ap.add_argument("--cma", type=int, default=0, help="also run CMA-ES with at most this many simulations (issue item 6)")
     ap.add_argument("--target", type=float, default=1e-6, help="loss counted as 'reached' when comparing methods")
     ap.add_argument("--iterations", type=int, default=50)
+    ap.add_argument("--jacobian-update", choices=["exact", "broyden"], default="broyden",
+                    help="Levenberg-Marquardt Jacobians: exact at every accepted point, or Broyden secant updates between exact ones")
     ap.add_argument("--out", default=str(HERE / "results" / "twin"))
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -84,11 +86,11 @@ def main(argv=None):
         jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
         t_fwd, t_jac = cost_ratio(jac_fn, res_fn, u0, repeats=7)  # alternated: both timed under the same load
 
-    fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12)
+    fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12, jacobian_update=args.jacobian_update)
     fit.plot(path=out / "twin_fit.png")
     err = {k: fit.params[k] / TRUE[k] - 1 for k in TRUE}
     summary = {
-        "particles": n, "steps": n_iso + n_shear, "window": window, "truth": TRUE, "start": {"E": 3 * TRUE["E"], "mu": TRUE["mu"] / 3},
+        "particles": n, "steps": n_iso + n_shear, "window": window, "jacobian_update": args.jacobian_update, "truth": TRUE, "start": {"E": 3 * TRUE["E"], "mu": TRUE["mu"] / 3},
         "params": fit.params, "relative_error": err, "std": fit.std, "loss_history": fit.loss_history.tolist(),
         "iterations": len(fit.loss_history) - 1, "evaluations": fit.evaluations,
         "forward_s": t_fwd, "jacobian_s": t_jac, "jacobian_cost_in_forward_runs": t_jac / t_fwd,

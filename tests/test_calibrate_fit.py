@@ -139,6 +139,27 @@ def test_trial_jacobian_gives_the_same_fit_for_fewer_passes():
     assert f["forward"] + f["jacobian"] < s["forward"] + s["jacobian"]
 
 
+
+def test_broyden_secant_fit_reaches_the_optimum_with_fewer_jacobians():
+    """The secant Levenberg-Marquardt finds the same optimum and covariance as the exact one, with fewer Jacobians."""
+    x = np.linspace(0.0, 1.0, 20)
+    curve = Curve("y", x, 2.0 * np.exp(-1.5 * x) + 0.01 * np.sin(17 * x))  # a small misfit: a non-zero residual
+    space = ParameterSpace([Parameter("a", 0.7, log=True), Parameter("b", 0.3, log=True)])
+
+    def model(theta):
+        xs = jnp.asarray(x)
+        return {"y": (xs, theta["a"] * jnp.exp(-theta["b"] * xs))}
+
+    exact = calibrate(model, space, [curve], method="gauss-newton", iterations=60, jacobian_update="exact")
+    secant = calibrate(model, space, [curve], method="gauss-newton", iterations=60, jacobian_update="broyden")
+    np.testing.assert_allclose([secant.params["a"], secant.params["b"]], [exact.params["a"], exact.params["b"]], rtol=1e-6)
+    np.testing.assert_allclose(secant.loss, exact.loss, rtol=1e-8)
+    np.testing.assert_allclose(secant.covariance, exact.covariance, rtol=1e-5)  # from an exact J at the optimum
+    assert secant.evaluations["jacobian"] < exact.evaluations["jacobian"]
+    assert np.all(np.diff(secant.loss_history) < 0)
+    with pytest.raises(ValueError, match="jacobian_update"):
+        calibrate(model, space, [curve], method="gauss-newton", jacobian_update="bfgs")
+
 def test_written_out_dot_has_the_reduction_tangent():
     from jaxdem.contact.geometry import dot
 

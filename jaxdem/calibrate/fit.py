@@ -176,6 +176,7 @@ def calibrate(
     progress: bool = False,
     callback: Callable[[int, dict, float], None] | None = None,
     jacobian_at_trial: bool = True,
+    jacobian_update: str = "exact",
 ) -> CalibrationResult:
     """Fit ``space``'s parameters so that ``model(theta)`` matches ``curves``.
 
@@ -197,11 +198,19 @@ def calibrate(
         together), so an accepted step needs no second pass for its Jacobian; after a rejection the next
         trial is a forward run (rejections come in runs near the optimum). ``False``: every trial is a
         forward run and the Jacobian is computed once a step is accepted.
+      jacobian_update: Levenberg-Marquardt only. ``"exact"``: a forward-mode Jacobian at every accepted
+        point. ``"broyden"``: the secant version of Levenberg-Marquardt (Madsen, Nielsen & Tingleff 2004,
+        §3.4): trials are forward runs, and an accepted step updates J by Broyden's rank-one formula
+        J <- J + (r_new - r - J s) s^T / (s^T s), which costs nothing; the exact Jacobian is recomputed
+        only when a step fails with an updated J (and at the start), so that a failure is never blamed on
+        a stale J. ``jacobian_at_trial`` is ignored.
     """
     if method not in ("optax", "gauss-newton"):
         raise ValueError(f"method must be 'optax' or 'gauss-newton'; got {method!r}")
     if iterations < 1:
         raise ValueError(f"iterations must be >= 1; got {iterations}")
+    if jacobian_update not in ("exact", "broyden"):
+        raise ValueError(f"jacobian_update must be 'exact' or 'broyden'; got {jacobian_update!r}")
     curves = tuple(curves)
     residual_fn, loss_fn = objective(model, space, curves)
     counts = {"forward": 0, "gradient": 0, "jacobian": 0}
@@ -240,6 +249,7 @@ def calibrate(
             counts["forward"] += 1
             costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
         jac = r = None
+        exact = True
     else:
         jac_and_res = jax.jit(jacobian_and_residual(residual_fn))
         res_fn = jax.jit(residual_fn)
@@ -249,6 +259,8 @@ def calibrate(
         costs = [[counts["forward"], 0, counts["jacobian"]]]
         lam = damping
         accepted = True  # rejections cluster (near the optimum, at the loss's rounding floor): after one, trials are forward runs
+        broyden = jacobian_update == "broyden"
+        exact = True  # whether jac is the exact Jacobian at u (not a secant update)
         for k in range(iterations):
             if history[-1][0] <= tolerance:
                 break
@@ -256,7 +268,7 @@ def calibrate(
             g = jac.T @ r
             step = -jnp.linalg.solve(a + lam * jnp.diag(jnp.maximum(jnp.diag(a), 1e-12 * jnp.max(jnp.diag(a)))), g)
             trial = u + jnp.clip(step, -max_step, max_step)
-            with_jacobian = jacobian_at_trial and accepted
+            with_jacobian = jacobian_at_trial and accepted and not broyden
             if with_jacobian:
                 jac_new, r_new = jac_and_res(trial)
                 counts["jacobian"] += 1
@@ -265,14 +277,22 @@ def calibrate(
                 counts["forward"] += 1
             accepted = bool(jnp.isfinite(r_new @ r_new)) and float(r_new @ r_new) < history[-1][0]
             if accepted:
-                u, r, lam = trial, r_new, lam / 3.0
+                s_u = trial - u
+                u, r_old, r, lam = trial, r, r_new, lam / 3.0
                 history.append([float(r @ r), *np.asarray(u)])
                 costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
                 if with_jacobian:
                     jac = jac_new
+                elif broyden:
+                    jac = jac + jnp.outer(r - r_old - jac @ s_u, s_u) / (s_u @ s_u)
+                    exact = False
                 else:
                     jac = jac_and_res(u)[0]
                     counts["jacobian"] += 1
+            elif broyden and not exact:  # the step may have failed on a stale secant J: refresh it, keep lambda
+                jac = jac_and_res(u)[0]
+                counts["jacobian"] += 1
+                exact = True
             else:
                 lam *= 4.0
                 if lam > 1e10:
@@ -280,6 +300,8 @@ def calibrate(
             report(k, history[-1][0])
     if bar is not None:
         bar.close()
+    if not exact:  # the covariance needs the exact Jacobian at the optimum, not the last secant update
+        jac = None
     return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs, r)
 
 
