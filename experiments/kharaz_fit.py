@@ -90,7 +90,7 @@ def impact_model(angles_deg, dt_fraction=0.01):
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--quick", action="store_true", help="reduced size for CI (coarser dt, fewer iterations)")
-    ap.add_argument("--jacobian-update", choices=["exact", "broyden"], default="broyden",
+    ap.add_argument("--jacobian-update", choices=["exact", "broyden"], default="exact",
                     help="Levenberg-Marquardt Jacobians: exact at every accepted point, or Broyden secant updates between exact ones")
     ap.add_argument("--out", default=str(HERE / "results" / "kharaz"))
     args = ap.parse_args(argv)

@@ -263,7 +263,8 @@ def main(argv=None):
     if args.mode != "report":
         n = args.n or (10_000 if args.mode == "compaction" else 4_000)
         position, radii, side = gas(n)
-        machine = f"{platform.machine()}, {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f} at start"
+        cores = len(os.sched_getaffinity(0))  # a run pinned with `taskset -c 0` reports 1 of 2 cores
+        machine = f"{platform.machine()}, {cores} of {os.cpu_count()} cores, load {os.getloadavg()[0]:.1f} at start"
         for code in args.codes:
             print(f"{args.mode}: {code}, N = {n}", flush=True)
             if code == "yade":

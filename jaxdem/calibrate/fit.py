@@ -11,7 +11,10 @@
   lambda divided by 3 on success and multiplied by 4 on failure
   (Marquardt 1963; Nocedal & Wright 2006 §10.3); after an accepted step the
   next trial is evaluated with its Jacobian in one pass, so an accepted step
-  costs one Jacobian (``jacobian_at_trial``); each step is also held
+  costs one Jacobian (``jacobian_at_trial``); or, with
+  ``jacobian_update="broyden"``, the secant version (Madsen, Nielsen &
+  Tingleff 2004, §3.4): forward-run trials and rank-one Broyden updates of J,
+  exact Jacobians only at the start and after a failed secant step; each step is also held
   inside a box |du_i| <= ``max_step`` (a trust region in the unconstrained
   parameters: without it a first Gauss-Newton step on a weakly identified
   parameter can land deep in a bound's flat sigmoid tail and stay there --
@@ -201,9 +204,9 @@ def calibrate(
       jacobian_update: Levenberg-Marquardt only. ``"exact"``: a forward-mode Jacobian at every accepted
         point. ``"broyden"``: the secant version of Levenberg-Marquardt (Madsen, Nielsen & Tingleff 2004,
         §3.4): trials are forward runs, and an accepted step updates J by Broyden's rank-one formula
-        J <- J + (r_new - r - J s) s^T / (s^T s), which costs nothing; the exact Jacobian is recomputed
-        only when a step fails with an updated J (and at the start), so that a failure is never blamed on
-        a stale J. ``jacobian_at_trial`` is ignored.
+        J <- J + (r_new - r - J s) s^T / (s^T s), which costs nothing. The exact Jacobian is computed at
+        the start and when a step fails with an updated J (so that a failure is never blamed on a stale
+        J; lambda is kept then). ``jacobian_at_trial`` is ignored.
     """
     if method not in ("optax", "gauss-newton"):
         raise ValueError(f"method must be 'optax' or 'gauss-newton'; got {method!r}")
