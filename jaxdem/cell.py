@@ -106,8 +106,7 @@ class Cell:
 
     def widths(self) -> Array:
         """Perpendicular widths of the cell, (dim,): the distance between opposite faces [m]."""
-        inv = inverse(self.shape)
-        return 1.0 / jnp.sqrt(jnp.sum(inv * inv, axis=1))
+        return widths(self.shape)
 
     def fractional(self, x: Array) -> Array:
         """s = h^-1 x, wrapped into [0, 1)."""
@@ -134,7 +133,7 @@ def inverse(h: Array) -> Array:
     XLA:CPU runs ``jnp.linalg.inv`` as LAPACK calls (an LU factorisation and
     triangular solves) whose fixed cost dominates for a 2x2 or 3x3 cell
     matrix, and forward-mode tangents add more solves; written out it is a
-    handful of fused multiplications (docs/performance.md).
+    handful of fused multiplications (measured: docs/performance.md).
     """
     dim = h.shape[-1]
     if dim == 1:
@@ -151,6 +150,12 @@ def inverse(h: Array) -> Array:
     ])
     det = h[0, 0] * cof[0, 0] + h[0, 1] * cof[1, 0] + h[0, 2] * cof[2, 0]
     return cof / det
+
+
+def widths(h: Array) -> Array:
+    """Perpendicular widths of the cell spanned by the columns of h: 1 / |row a of h^-1|."""
+    inv = inverse(h)
+    return 1.0 / jnp.sqrt(jnp.sum(inv * inv, axis=1))
 
 
 def transform(m: Array, v: Array) -> Array:

@@ -44,7 +44,7 @@ from jax import Array
 from jax_md import partition, space
 
 from ._pytree import pytree_dataclass, static_field
-from .cell import inverse, transform
+from .cell import inverse, transform, widths as cell_widths
 from .contact.geometry import dot
 
 
@@ -252,8 +252,7 @@ def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
     idx = jnp.full((n, k + 1), n, jnp.int32).at[jnp.arange(n)[:, None], slot].set(cand)[:, :k]
     too_fine = jnp.array(False)
     if shape is not None:  # every grid cell must stay at least `reach` wide (axes of < 3 cells search all of theirs)
-        inv = inverse(shape)
-        widths = 1.0 / jnp.sqrt(jnp.sum(inv * inv, axis=1))
+        widths = cell_widths(shape)
         grid = np.asarray(nb.grid)
         too_fine = jnp.any((widths / jnp.asarray(grid, widths.dtype) < nb.reach) & jnp.asarray(grid >= 3))
     # the flags stay set until the runner reallocates (a later build that fits does not clear them)

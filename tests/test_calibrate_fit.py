@@ -139,7 +139,6 @@ def test_trial_jacobian_gives_the_same_fit_for_fewer_passes():
     assert f["forward"] + f["jacobian"] < s["forward"] + s["jacobian"]
 
 
-
 def test_broyden_secant_fit_reaches_the_optimum_with_fewer_jacobians():
     """The secant Levenberg-Marquardt finds the same optimum and covariance as the exact one, with fewer Jacobians."""
     x = np.linspace(0.0, 1.0, 20)
@@ -159,6 +158,7 @@ def test_broyden_secant_fit_reaches_the_optimum_with_fewer_jacobians():
     assert np.all(np.diff(secant.loss_history) < 0)
     with pytest.raises(ValueError, match="jacobian_update"):
         calibrate(model, space, [curve], method="gauss-newton", jacobian_update="bfgs")
+
 
 def test_written_out_dot_has_the_reduction_tangent():
     from jaxdem.contact.geometry import dot
