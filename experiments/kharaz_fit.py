@@ -92,6 +92,7 @@ def main(argv=None):
     ap.add_argument("--quick", action="store_true", help="reduced size for CI (coarser dt, fewer iterations)")
     ap.add_argument("--jacobian-update", choices=["exact", "broyden"], default="exact",
                     help="Levenberg-Marquardt Jacobians: exact at every accepted point, or Broyden secant updates between exact ones")
+    ap.add_argument("--cma-seeds", type=int, default=10, help="CMA-ES runs (seeds 1..n); the median is compared")
     ap.add_argument("--out", default=str(HERE / "results" / "kharaz"))
     args = ap.parse_args(argv)
     out = Path(args.out)
@@ -117,18 +118,27 @@ def main(argv=None):
     gn = calibrate(model, space, curves, method="gauss-newton", iterations=5 if args.quick else 30, progress=False, jacobian_update=args.jacobian_update)
     gn.plot(path=out / "kharaz_fit.png")
     sims_gn = gn.evaluations["forward"] + gn.evaluations["jacobian"] * t_jac / t_fwd
-    bb = cma_es(model, space, curves, sigma0=0.5, max_evaluations=48 if args.quick else 3000, tolerance=gn.loss * 1.0001, population=8)
-    # simulations to reach the same loss: within 1 % (and 0.01 %) of the better of the two final losses
-    best = min(gn.loss, bb.loss)
-    reach = {f"{tol:g}": {"gauss_newton": gn.simulations_to_reach(best * (1 + tol), jacobian_cost=t_jac / t_fwd),
-                          "cma_es": bb.simulations_to_reach(best * (1 + tol))} for tol in (1e-2, 1e-4)}
+    # CMA-ES is stochastic: one run is a sample. It is run from the same start with several seeds and CMA's
+    # default population (4 + 3 ln p), and the median number of simulations is what the fit is compared with.
+    seeds = range(1, 2 if args.quick else 1 + args.cma_seeds)
+    runs = [cma_es(model, space, curves, sigma0=0.5, max_evaluations=48 if args.quick else 3000, tolerance=gn.loss * 1.0001, seed=s)
+            for s in seeds]
+    # simulations to reach the same loss: within 1 % (and 0.01 %) of the best final loss of all methods
+    best = min(gn.loss, *(bb.loss for bb in runs))
+    reach = {}
+    for tol in (1e-2, 1e-4):
+        per_seed = [bb.simulations_to_reach(best * (1 + tol)) for bb in runs]
+        reach[f"{tol:g}"] = {"gauss_newton": gn.simulations_to_reach(best * (1 + tol), jacobian_cost=t_jac / t_fwd),
+                             "cma_es": float(np.median(per_seed)), "cma_es_per_seed": per_seed}
+    bb = runs[int(np.argmin([r.loss for r in runs]))]
     rms = {c.name: float(np.sqrt(np.mean((np.interp(c.x, *gn.prediction[c.name]) - c.y) ** 2))) for c in curves}
     summary = {
         "steps_per_impact": n, "jacobian_update": args.jacobian_update, "params": gn.params, "std": gn.std, "loss": gn.loss, "rms_error": rms,
         "evaluations": gn.evaluations, "jacobian_cost_in_forward_runs": t_jac / t_fwd, "simulation_equivalents": sims_gn,
         "wall_time_s": gn.wall_time, "simulations_to_reach_loss_within": reach,
-        "cma_es": {"params": bb.params, "loss": bb.loss, "simulations": bb.evaluations["forward"], "wall_time_s": bb.wall_time,
-                   "reached_same_loss": bool(bb.loss <= gn.loss * 1.0001)},
+        "cma_es": {"seeds": list(seeds), "population": "CMA default (6 for two parameters)", "params": bb.params, "loss": bb.loss,
+                   "simulations": [r.evaluations["forward"] for r in runs], "wall_time_s": [r.wall_time for r in runs],
+                   "reached_same_loss": [bool(r.loss <= gn.loss * 1.0001) for r in runs]},
     }
     (out / "summary.json").write_text(json.dumps(summary, indent=2))
     print(json.dumps(summary, indent=2))

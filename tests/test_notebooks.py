@@ -21,7 +21,7 @@ def test_kharaz_fit_quick(tmp_path):
     assert (tmp_path / "kharaz_fit.png").exists() and (tmp_path / "summary.json").exists()
     assert 0.02 < s["params"]["mu"] < 0.3  # the literature value for alumina is ~0.1 (Chung & Ooi 2011)
     assert s["rms_error"]["tangential_cor"] < 0.06
-    assert s["cma_es"]["simulations"] > 0
+    assert min(s["cma_es"]["simulations"]) > 0
 
 
 def test_twin_triaxial_quick(tmp_path):
