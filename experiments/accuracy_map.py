@@ -164,7 +164,12 @@ def _section(name: str, body: list[str]) -> None:
     DOC.write_text(text)
 
 
-def _stamp() -> str:
+_STAMPS: dict = {}  # part -> stamp of its measurement (from the results file when only re-reporting)
+
+
+def _stamp(part: str | None = None) -> str:
+    if part in _STAMPS:
+        return _STAMPS[part]
     return f"{datetime.date.today().isoformat()}, {platform.machine()}, {jax.device_count()} CPU device(s), jax {jax.__version__}"
 
 
@@ -176,7 +181,7 @@ def report_oblique(rows):
 
     refs = {r["angle"]: r for r in rows if r["reference"]}
     body = ["## Oblique impacts: restitution and rebound spin against dt (`python experiments/accuracy_map.py oblique`)", "",
-            f"Measured {_stamp()}. Alumina sphere on a rigid plane (Kharaz et al. 2001 parameters), Hertz + Mindlin, "
+            f"Measured {_stamp('oblique')}. Alumina sphere on a rigid plane (Kharaz et al. 2001 parameters), Hertz + Mindlin, "
             f"mu = {MU}, e = {COR}, {SPEED} m/s. Reference: float64 at dt = t_c/{round(1 / REFERENCE_FRACTION)}. "
             "t_c is the Hertz duration at the normal speed; dt_crit is `jaxdem.stable_step`'s limit for this scene. "
             "Relative errors of the normal restitution, the tangential restitution and the rebound spin omega R / v_t,in:", "",
@@ -229,7 +234,7 @@ def report_oblique(rows):
 
 def report_skin(rows):
     body = ["## Neighbour skin: cost, not accuracy (`python experiments/accuracy_map.py skin`)", "",
-            f"Measured {_stamp()}. Settle scene, N = {rows[0]['N']}, float64, the first {rows[0]['steps']} steps "
+            f"Measured {_stamp('skin')}. Settle scene, N = {rows[0]['N']}, float64, the first {rows[0]['steps']} steps "
             "(the falling phase, when the list is rebuilt most often). Difference: the largest position difference "
             "against the run with skin = 0.2 R, in radii.", "",
             "| skin / R | slots K | ms per step | largest position difference / R |", "|---|---|---|---|"]
@@ -246,7 +251,7 @@ def report_skin(rows):
 def report_settle(rows):
     ref = next(r for r in rows if r["precision"] == 64 and r["dt_over_dt_crit"] == min(SETTLE_FRACTIONS))
     body = ["## Settle packing statistics against dt (`python experiments/accuracy_map.py settle`)", "",
-            f"Measured {_stamp()}. Settle scene, N = {ref['N']}, to t = {SETTLE_TIME} s; dt as a fraction of "
+            f"Measured {_stamp('settle')}. Settle scene, N = {ref['N']}, to t = {SETTLE_TIME} s; dt as a fraction of "
             "`jaxdem.stable_step` (the benchmark's 1e-5 s is 0.08 of it). Differences against the float64 run at "
             f"{min(SETTLE_FRACTIONS)} dt_crit; the peers' spread among themselves is ~0.3 % (mean height) and ~1 % "
             "(coordination), the statistical noise of a chaotic flow.", "",
@@ -256,20 +261,43 @@ def report_settle(rows):
         body.append(f"| float{r['precision']} | {r['dt_over_dt_crit']} | {r['steps']} | {r['wall_s_with_compile']:.0f} | {1e3 * r['zmean']:.3f} | "
                     f"{1e3 * r['zmax']:.2f} | {r['cn_pp']:.3f} | {r['ke_trans'] + r['ke_rot']:.2e} | "
                     f"{100 * (r['zmean'] / ref['zmean'] - 1):+.2f} % | {100 * (r['cn_pp'] / ref['cn_pp'] - 1):+.2f} % |")
+    # the coarsest dt from which every finer one stays within the settle benchmark's bands (mean z 1 %, coordination 3 %)
+    within = {}
+    for p in (64, 32):
+        ok = None
+        for r in sorted((x for x in rows if x["precision"] == p), key=lambda x: x["dt_over_dt_crit"]):
+            if abs(r["zmean"] / ref["zmean"] - 1) > 0.01 or abs(r["cn_pp"] / ref["cn_pp"] - 1) > 0.03:
+                break
+            ok = r["dt_over_dt_crit"]
+        within[p] = ok
+    body += ["", "Within the settle benchmark's bands (mean height within 1 %, coordination within 3 % of the reference) "
+             f"for every measured dt up to {within[64]} dt_crit in float64 and {within[32]} dt_crit in float32; beyond, the "
+             "coarsest step packs the spheres measurably lower and denser (contacts are entered too deep within one step). "
+             "float32 differs from float64 by no more than two float64 runs at different dt differ from each other."]
     _section("settle", body)
 
 
 def main(argv=None):
     parts = (argv if argv is not None else sys.argv[1:]) or ["oblique", "skin", "settle"]
+    if parts == ["report"]:  # rewrite the docs sections from the results file
+        data = json.loads(RESULTS.read_text())
+        _STAMPS.update(data.get("stamps", {}))
+        for name, fn in (("oblique", report_oblique), ("skin", report_skin), ("settle", report_settle)):
+            if name in data:
+                fn(data[name])
+        return
     data = json.loads(RESULTS.read_text()) if RESULTS.exists() else {}
     if "oblique" in parts:
         data["oblique"] = run_oblique()
+        data.setdefault("stamps", {})["oblique"] = _stamp()
         report_oblique(data["oblique"])
     if "skin" in parts:
         data["skin"] = run_skin()
+        data.setdefault("stamps", {})["skin"] = _stamp()
         report_skin(data["skin"])
     if "settle" in parts:
         data["settle"] = run_settle()
+        data.setdefault("stamps", {})["settle"] = _stamp()
         report_settle(data["settle"])
     RESULTS.write_text(json.dumps(data, indent=1))
 

@@ -1,12 +1,17 @@
-"""Write docs/performance.md from experiments/results/{settle,peers}.jsonl.
+"""Write the settle table at the top of docs/performance.md from experiments/results/{settle,peers}.jsonl.
 
     python experiments/performance_report.py
+
+Only the section between ``<!-- settle:begin -->`` and ``<!-- settle:end -->``
+is rewritten (the latest row per code, size and precision); the rest of the
+page is prose kept by hand and by the other benchmarks' reports.
 """
 
 from __future__ import annotations
 
 import json
 import platform
+import re
 from pathlib import Path
 
 HERE = Path(__file__).parent
@@ -25,7 +30,9 @@ def main():
     peers = {}
     for r in peer_rows:
         peers[(r["code"], r["a"])] = r
+    dates = sorted({r["date"] for r in list(latest.values()) + list(peers.values())})
     lines = [
+        "<!-- settle:begin -->",
         "# Performance: the settle benchmark",
         "",
         "Scene: shared/BENCHMARKS.md \"settle\" (monodisperse Hertz-Mindlin spheres with history, 5 walls, gravity, "
@@ -34,7 +41,8 @@ def main():
         "`python experiments/performance_report.py`.",
         "",
         f"Machine: this project's CI-class machine, 2 vCPUs ({platform.processor() or platform.machine()}, Intel Xeon), no GPU, "
-        "jax on CPU; every figure below measured in the same session on 2026-12-12, one run after the other.",
+        f"jax on CPU; the runs one after the other, measured on {', '.join(dates)} (the latest run of each code, size and precision; "
+        "the raw rows, with their dates, are in experiments/results/settle.jsonl and peers.jsonl).",
         "",
         "| code | precision | N | loop time [s] | particle-steps/s | compile [s] | mean z [mm] | max z [mm] | coordination (pp) | kinetic energy [J] |",
         "|---|---|---|---|---|---|---|---|---|---|",
@@ -51,7 +59,7 @@ def main():
                 comp = f"{r['compile_s']:.1f}" if r["compile_s"] >= 0.05 else "n/a"
                 lines.append(f"| jaxdem {r['version']} (CPU, 2 cores) | float{prec} | {r['N']:,} | {r['loop_s']:.1f} | {r['particle_steps_per_s']:.2e} | "
                              f"{comp} | {1e3 * r['zmean']:.3f} | {1e3 * r['zmax']:.2f} | {r['cn_pp']:.2f} | {r['ke_trans'] + r['ke_rot']:.2e} |")
-    lines += ["", "At N = 31,250 jaxdem was run in float32 only (28 minutes per run at the measured rate). "
+    lines += ["", "At N = 31,250 jaxdem was run in float32 only (about half an hour per run). "
               "\"n/a\": that run's compile time was estimated by a subtraction that failed; later runs time the compile on its own.", ""]
     for a in sorted({k[0] for k in latest}):
         p = peers.get(("liggghts", a))
@@ -63,13 +71,16 @@ def main():
                     f"mean height {100 * (r['zmean'] / p['zmean'] - 1):+.2f} % and coordination {100 * (r['cn_pp'] / p['cn_pp'] - 1):+.1f} % against it "
                     f"(targets: within 1 % and 3 %; the peers' own spread is ~0.3 % and ~1 %, shared/BENCHMARKS.md)."
                 )
+    lines.append("<!-- settle:end -->")
     out = Path(__file__).parents[1] / "docs" / "performance.md"
-    extra = (Path(__file__).parents[1] / "docs" / "performance_notes.md")
-    text = "\n".join(lines) + "\n"
-    if extra.exists():
-        text += "\n" + extra.read_text()
+    section = "\n".join(lines)
+    text = out.read_text() if out.exists() else ""
+    if "<!-- settle:begin -->" in text:
+        text = re.sub(r"<!-- settle:begin -->.*?<!-- settle:end -->", lambda _: section, text, flags=re.S)
+    else:
+        text = section + "\n\n" + text
     out.write_text(text)
-    print(text)
+    print(section)
 
 
 if __name__ == "__main__":
