@@ -59,8 +59,9 @@ def main():
                 comp = f"{r['compile_s']:.1f}" if r["compile_s"] >= 0.05 else "n/a"
                 lines.append(f"| jaxdem {r['version']} (CPU, 2 cores) | float{prec} | {r['N']:,} | {r['loop_s']:.1f} | {r['particle_steps_per_s']:.2e} | "
                              f"{comp} | {1e3 * r['zmean']:.3f} | {1e3 * r['zmax']:.2f} | {r['cn_pp']:.2f} | {r['ke_trans'] + r['ke_rot']:.2e} |")
-    lines += ["", "At N = 31,250 jaxdem was run in float32 only (about half an hour per run). "
-              "\"n/a\": that run's compile time was estimated by a subtraction that failed; later runs time the compile on its own.", ""]
+    lines.append("")
+    if any(r["compile_s"] < 0.05 for r in latest.values()):
+        lines += ["\"n/a\": that run's compile time was estimated by a subtraction that failed; later runs time the compile on its own.", ""]
     for a in sorted({k[0] for k in latest}):
         p = peers.get(("liggghts", a))
         for prec in (32, 64):
