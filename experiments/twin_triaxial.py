@@ -61,7 +61,6 @@ def main(argv=None):
     ap.add_argument("--cma", type=int, default=0, help="also run CMA-ES with at most this many simulations (issue item 6)")
     ap.add_argument("--cma-seeds", type=int, default=1, help="CMA-ES runs with seeds 1..n (the median count is compared)")
     ap.add_argument("--cma-population", type=int, default=8, help="CMA-ES population (0: CMA's default, 4 + 3 ln p = 6)")
-    ap.add_argument("--cma-only", action="store_true", help="skip the gradient fit (its summary.json must exist in --out)")
     ap.add_argument("--target", type=float, default=1e-6, help="loss counted as 'reached' when comparing methods")
     ap.add_argument("--iterations", type=int, default=50)
     ap.add_argument("--jacobian-update", choices=["exact", "broyden"], default="broyden",
@@ -81,31 +80,28 @@ def main(argv=None):
     curves = [Curve(name, np.asarray(x)[1:], np.asarray(y)[1:]) for name, (x, y) in truth.items()]  # drop eps_a = 0
     space = ParameterSpace([Parameter("E", 3 * TRUE["E"], 1e7, 1e10, log=True), Parameter("mu", TRUE["mu"] / 3, 0.01, 2.0, log=True)])
 
-    if args.cma_only:  # CMA-ES runs added to an existing fit's summary
-        summary = json.loads((out / "summary.json").read_text())
-    else:
-        t_fwd = t_jac = float("nan")  # --quick (CI) skips the cost measurement and its two extra compilations
-        if not args.quick:
-            res_fn = jax.jit(objective(model, space, curves)[0])
-            jac_fn = jax.jit(jacobian_and_residual(objective(model, space, curves)[0]))  # what calibrate evaluates
-            u0 = jnp.asarray(space.initial())
-            jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
-            t_fwd, t_jac = cost_ratio(jac_fn, res_fn, u0, repeats=7)  # alternated: both timed under the same load
+    t_fwd = t_jac = float("nan")  # --quick (CI) skips the cost measurement and its two extra compilations
+    if not args.quick:
+        res_fn = jax.jit(objective(model, space, curves)[0])
+        jac_fn = jax.jit(jacobian_and_residual(objective(model, space, curves)[0]))  # what calibrate evaluates
+        u0 = jnp.asarray(space.initial())
+        jax.block_until_ready(res_fn(u0)), jax.block_until_ready(jac_fn(u0))
+        t_fwd, t_jac = cost_ratio(jac_fn, res_fn, u0, repeats=7)  # alternated: both timed under the same load
 
-        fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12, jacobian_update=args.jacobian_update)
-        fit.plot(path=out / "twin_fit.png")
-        err = {k: fit.params[k] / TRUE[k] - 1 for k in TRUE}
-        summary = {
-            "particles": n, "steps": n_iso + n_shear, "window": window, "jacobian_update": args.jacobian_update, "truth": TRUE, "start": {"E": 3 * TRUE["E"], "mu": TRUE["mu"] / 3},
-            "params": fit.params, "relative_error": err, "std": fit.std, "loss_history": fit.loss_history.tolist(),
-            "iterations": len(fit.loss_history) - 1, "evaluations": fit.evaluations,
-            "forward_s": t_fwd, "jacobian_s": t_jac, "jacobian_cost_in_forward_runs": t_jac / t_fwd,
-            "simulation_equivalents": fit.evaluations["forward"] + fit.evaluations["jacobian"] * t_jac / t_fwd,
-            "wall_time_s": fit.wall_time, "specimen_s": t_prep,
-            "params_history": {k: v.tolist() for k, v in fit.params_history.items()},
-            "target_loss": args.target,
-            "simulations_to_target": fit.simulations_to_reach(args.target, jacobian_cost=t_jac / t_fwd),
-        }
+    fit = calibrate(model, space, curves, method="gauss-newton", iterations=iterations, tolerance=1e-12, jacobian_update=args.jacobian_update)
+    fit.plot(path=out / "twin_fit.png")
+    err = {k: fit.params[k] / TRUE[k] - 1 for k in TRUE}
+    summary = {
+        "particles": n, "steps": n_iso + n_shear, "window": window, "jacobian_update": args.jacobian_update, "truth": TRUE, "start": {"E": 3 * TRUE["E"], "mu": TRUE["mu"] / 3},
+        "params": fit.params, "relative_error": err, "std": fit.std, "loss_history": fit.loss_history.tolist(),
+        "iterations": len(fit.loss_history) - 1, "evaluations": fit.evaluations,
+        "forward_s": t_fwd, "jacobian_s": t_jac, "jacobian_cost_in_forward_runs": t_jac / t_fwd,
+        "simulation_equivalents": fit.evaluations["forward"] + fit.evaluations["jacobian"] * t_jac / t_fwd,
+        "wall_time_s": fit.wall_time, "specimen_s": t_prep,
+        "params_history": {k: v.tolist() for k, v in fit.params_history.items()},
+        "target_loss": args.target,
+        "simulations_to_target": fit.simulations_to_reach(args.target, jacobian_cost=t_jac / t_fwd),
+    }
     if args.cma:
         from jaxdem.calibrate import cma_es
 
