@@ -5,18 +5,27 @@ the pair (i, idx[i, k]); builds its :class:`~jaxdem.contact.geometry.Contact`;
 evaluates the contact model on the whole (N, K) array at once (the law is
 written for one pair and broadcasts); and sums over k. Walls are handled the
 same way on an (N, W) array. Nothing is scattered: the list is full, so the
-force on i is a row sum (Newton's third law holds because row j computes the
+force on i is a row sum (Newton's third law holds because row j holds the
 mirror contact).
+
+With the compact pair table of a cell list (:class:`~jaxdem.neighbours.PairTable`)
+the model runs on each listed pair once, and its outputs -- seen from i for
+i's slot, from j (force, history and dashpots reversed, the torque about j's
+centre) for j's slot -- are gathered into the same (N, K) layout, so every
+consumer (row sums, error checks, energy ledger, stress) is unchanged. On a
+settling 1,024-sphere pack that evaluates the kernel on ~2,700 pairs instead
+of 16,384 slots (docs/performance.md).
 """
 
 from __future__ import annotations
 
 from typing import Any, NamedTuple
 
+import jax
 import jax.numpy as jnp
 from jax import Array
 
-from .contact.geometry import Contact, sphere_plane, sphere_sphere
+from .contact.geometry import Contact, cross, sphere_plane, sphere_sphere
 from .contact.model import ContactOutput
 from .materials import PairMaterial
 from .state import State
@@ -31,6 +40,17 @@ class Interactions(NamedTuple):
     wall: ContactOutput | None  # per particle-wall pair, (N, W, ...)
     wall_force: Array | None  # (W, dim) force exerted by the particles on each wall
     bonds: Any = None  # updated jaxdem.bonds.BondState, or None without bonds
+    pairs: "PairContacts | None" = None  # the same particle contacts once per listed pair (with a PairTable)
+    listed_walls: "ListedWallContacts | None" = None  # the wall contacts once per listed pair (with a WallTable)
+
+
+class PairContacts(NamedTuple):
+    """The particle contacts of a :class:`~jaxdem.neighbours.PairTable`, once per listed pair, seen from i."""
+
+    i: Array  # (P,) first particle (padding: 0)
+    j: Array  # (P,) second particle, j > i (padding: 0)
+    listed: Array  # (P,) bool, a real pair
+    output: ContactOutput  # (P, ...)
 
 
 def branch_vectors(state: State, idx: Array) -> tuple[Array, Array, Array]:
@@ -73,8 +93,91 @@ def wall_pairs(system, state: State) -> tuple[Contact, PairMaterial]:
     return c, system.materials.pair(state.material[:, None], walls.material[None, :])
 
 
-def particle_contacts(system, state: State, idx: Array, history: Array, dt) -> ContactOutput:
-    """Contact model on every (particle, neighbour slot) pair; (N, K, ...) outputs."""
+def _pair_indices(idx: Array, slot: Array) -> tuple[Array, Array, Array, Array]:
+    """(listed, i, j, s) of flat slots ``slot`` (P,): s = i K + k, j = idx[i, k]; padding (slot = N K) reads slot 0."""
+    n, k = idx.shape
+    listed = slot < n * k
+    s = jnp.where(listed, slot, 0)
+    return listed, s // k, jnp.where(listed, idx.reshape(-1)[s], 0), s
+
+
+def listed_pairs(system, state: State, idx: Array, slot: Array) -> tuple[Contact, PairMaterial]:
+    """Contacts and effective materials of the pairs (i, idx[i, k]) of flat slots ``slot`` = i K + k (P,), seen from i.
+
+    Slots past the end (N K) are padding.
+    """
+    listed, i, j, _ = _pair_indices(idx, slot)
+    dx = state.position[j] - state.position[i]
+    dv = state.velocity[i] - state.velocity[j]
+    if state.cell is not None:
+        dx = state.cell.minimum_image(dx)
+        dv = dv - state.cell.affine_velocity(dx)
+    if state.clumps is not None:  # members of one rigid clump never interact
+        body = state.clumps.body
+        listed = listed & ((body[i] < 0) | (body[i] != body[j]))
+    w = state.angular_velocity
+    c = sphere_sphere(dx, dv, w[i], w[j], state.radius[i], state.radius[j], state.mass[i], state.mass[j], listed, system.model.needs_rotation)
+    return c, system.materials.pair(state.material[i], state.material[j])
+
+
+def _spread(pairs, seen_from_i: Array, seen_from_j: Array) -> Array:
+    """(N, K, ...) per-slot values from per-pair values seen from either body (zero on padding)."""
+    pad = jnp.zeros((1,) + seen_from_i.shape[1:], seen_from_i.dtype)
+    return jnp.concatenate([seen_from_i, seen_from_j, pad])[pairs.source]
+
+
+def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) -> tuple[ContactOutput, PairContacts, Array, Array]:
+    """The contact model once per listed pair (a :class:`~jaxdem.neighbours.PairTable`).
+
+    Seen from j the contact has normal -n, relative velocity -v and arm a_j = d - a_i
+    (d = R_i + R_j - delta), so the force, the spring history and both dashpot forces
+    reverse, the scalars are unchanged, and the torque about j's centre is
+    a_j n x F (for the core normal x tangential laws; other models take the
+    per-slot path).
+
+    Returns the per-slot outputs (gathered from the pairs; XLA drops the ones no
+    consumer reads), the per-pair outputs, and the sums over contacts of force
+    and torque on each particle (one segment sum, cheaper on CPU than row sums
+    of the (N, K) arrays).
+    """
+    n, k = idx.shape
+    c, mat = listed_pairs(system, state, idx, pairs.slot)
+    listed, i, j, s = _pair_indices(idx, pairs.slot)
+    out = system.model(c, mat, history.reshape((n * k,) + history.shape[2:])[s], dt)
+    odd = lambda a: _spread(pairs, a, -a)
+    even = lambda a: _spread(pairs, a, a)
+    ends = jnp.concatenate([i, j])
+    if system.model.needs_rotation:
+        torque_j = (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
+        sums = jax.ops.segment_sum(jnp.concatenate([jnp.concatenate([out.force, out.torque], 1), jnp.concatenate([-out.force, torque_j], 1)]),
+                                   ends, n)
+        force, torque = sums[:, :state.dim], sums[:, state.dim:]
+        slot_torque = _spread(pairs, out.torque, torque_j)
+    else:
+        force = jax.ops.segment_sum(jnp.concatenate([out.force, -out.force]), ends, n)
+        torque = jnp.zeros((n, 0), force.dtype)
+        slot_torque = even(out.torque)
+    per_slot = ContactOutput(
+        odd(out.force), slot_torque, odd(out.history), even(out.overlap), even(out.normal_force), even(out.normal_energy),
+        even(out.tangential_energy), odd(out.normal_damping_force), odd(out.tangential_damping_force), odd(out.tangential_spring_force),
+        even(out.normal_stiffness),
+    )
+    return per_slot, PairContacts(i, j, listed, out), force, torque
+
+
+def compact_pairs(system, state: State, pairs) -> bool:
+    """Whether the contacts are evaluated once per pair: a :class:`~jaxdem.neighbours.PairTable` and a core model."""
+    return pairs is not None and system.model.is_core(state.dim)
+
+
+def particle_contacts(system, state: State, idx: Array, history: Array, dt, pairs=None) -> ContactOutput:
+    """Contact model on every (particle, neighbour slot) pair; (N, K, ...) outputs.
+
+    With a :class:`~jaxdem.neighbours.PairTable` ``pairs`` (and a core normal x
+    tangential model) the model runs once per listed pair (:func:`_pair_contacts`).
+    """
+    if compact_pairs(system, state, pairs):
+        return _pair_contacts(system, state, idx, pairs, history, dt)[0]
     c, mat = particle_pairs(system, state, idx)
     return system.model(c, mat, history, dt)
 
@@ -85,19 +188,67 @@ def wall_contacts(system, state: State, wall_history: Array, dt) -> ContactOutpu
     return system.model(c, mat, wall_history, dt)
 
 
-def interactions(system, state: State, idx: Array, history: Array, wall_history: Array | None, dt, bonds=None) -> Interactions:
+class ListedWallContacts(NamedTuple):
+    """The wall contacts of a :class:`~jaxdem.neighbours.WallTable`, once per listed particle-wall pair."""
+
+    particle: Array  # (Q,) particle (padding: N)
+    wall: Array  # (Q,) wall (padding: 0)
+    output: ContactOutput  # (Q, ...)
+
+
+def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
+    """The contact model on the particle-wall pairs of ``table``.
+
+    Returns the (N, W) outputs gathered from the table (zero where not listed:
+    those pairs are farther apart than the skin), the per-pair outputs, the
+    sums over walls of force and torque on each particle, and the force on each wall.
+    """
+    n, w = state.count, state.walls.count
+    listed = table.particle < n
+    p = jnp.where(listed, table.particle, 0)
+    walls = state.walls
+    c = sphere_plane(
+        state.position[p], state.velocity[p], state.angular_velocity[p], state.radius[p], state.mass[p],
+        walls.point[table.wall], walls.normal[table.wall], walls.velocity[table.wall], system.model.needs_rotation,
+    )
+    c = c._replace(active=c.active & listed)
+    mat = system.materials.pair(state.material[p], walls.material[table.wall])
+    out = system.model(c, mat, wall_history.reshape((n * w,) + wall_history.shape[2:])[p * w + table.wall], dt)
+    out = jax.tree.map(lambda a: jnp.where(listed.reshape(listed.shape + (1,) * (a.ndim - 1)), a, 0), out)
+
+    def spread(a):
+        return jnp.concatenate([a, jnp.zeros((1,) + a.shape[1:], a.dtype)])[table.source]
+
+    per_wall = jax.tree.map(spread, out)
+    sums = jax.ops.segment_sum(jnp.concatenate([out.force, out.torque], 1), table.particle, n)
+    wall_force = -jax.ops.segment_sum(out.force, table.wall, w)
+    return per_wall, ListedWallContacts(table.particle, table.wall, out), sums[:, :state.dim], sums[:, state.dim:], wall_force
+
+
+def interactions(system, state: State, idx: Array, history: Array, wall_history: Array | None, dt, bonds=None, pairs=None,
+                 walls=None) -> Interactions:
     """All forces and torques on the particles at ``state``.
 
     ``dt`` is the history increment: the step's dt, or 0 to evaluate forces
     without advancing the tangential springs (initialisation, measurement).
     ``bonds`` is the :class:`~jaxdem.bonds.BondState` of a system with a bond
     law (``System.bonds``); its forces are added after the contacts.
+    ``pairs`` and ``walls`` are the neighbour list's :class:`~jaxdem.neighbours.PairTable`
+    and :class:`~jaxdem.neighbours.WallTable`, if it has them.
     """
-    pc = particle_contacts(system, state, idx, history, dt)
-    force = jnp.sum(pc.force, axis=1)
-    torque = jnp.sum(pc.torque, axis=1)
-    wc, wall_force = None, None
-    if state.walls is not None:
+    per_pair = None
+    if compact_pairs(system, state, pairs):
+        pc, per_pair, force, torque = _pair_contacts(system, state, idx, pairs, history, dt)
+    else:
+        pc = particle_contacts(system, state, idx, history, dt)
+        force = jnp.sum(pc.force, axis=1)
+        torque = jnp.sum(pc.torque, axis=1)
+    wc, wall_force, listed_walls = None, None, None
+    if state.walls is not None and walls is not None:
+        wc, listed_walls, f_w, t_w, wall_force = _listed_wall_contacts(system, state, walls, wall_history, dt)
+        force, torque = force + f_w, torque + t_w
+        wall_history = wc.history
+    elif state.walls is not None:
         wc = wall_contacts(system, state, wall_history, dt)
         force = force + jnp.sum(wc.force, axis=1)
         torque = torque + jnp.sum(wc.torque, axis=1)
@@ -114,4 +265,4 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         force = force + system.applied_force
     if system.damping is not None:
         force, torque = system.damping(force, torque, state.velocity, state.angular_velocity, state.mass, state.inertia)
-    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force, bonds)
+    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls)

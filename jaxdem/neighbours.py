@@ -157,6 +157,10 @@ class CellList:
       reference_shape: periodic cell shape h at the last build, or ``None``.
       full: a cell or a row had more members than its capacity at the last build.
       too_fine: a periodic cell deformed until a grid cell is narrower than ``reach``.
+      pairs: the compact half list of the listed pairs (:class:`PairTable`), or ``None``
+        (``NeighbourSearch(compact=False)``).
+      walls: the compact list of the particle-wall pairs within the skin (:class:`WallTable`),
+        or ``None`` (no walls, or ``compact=False``).
       grid: cells per axis (static); cell_capacity: C (static).
       origin, cell_size: the free-space grid's lower corner and cell widths [m] (static; ``None`` when periodic).
       reach, skin: list range and Verlet skin [m] (static).
@@ -167,6 +171,8 @@ class CellList:
     reference_shape: Array | None
     full: Array
     too_fine: Array
+    pairs: "PairTable | None"
+    walls: "WallTable | None"
     grid: tuple = static_field()
     cell_capacity: int = static_field()
     origin: tuple | None = static_field()
@@ -180,15 +186,153 @@ class CellList:
 
     @property
     def did_buffer_overflow(self) -> Array:
-        """A row or cell was full, or the grid became too fine: the runner reallocates."""
-        return self.full | self.too_fine
+        """A row, a cell or the pair table was full, or the grid became too fine: the runner reallocates."""
+        flag = self.full | self.too_fine
+        for table in (self.pairs, self.walls):
+            if table is not None:
+                flag = flag | table.full
+        return flag
+
+
+@pytree_dataclass
+class PairTable:
+    """The listed pairs once each, compacted, and where each slot of the full list finds its pair.
+
+    The full (N, K) list holds every pair twice and, padded to the longest
+    row, mostly empty slots (a settling 1,024-sphere pack: 4,322 of 16,384
+    slots listed). The contact kernel is the costly part of a step and costs
+    the same on an empty slot as on a contact, so :mod:`jaxdem.forces`
+    evaluates it on this table instead -- the pairs (i, j = idx[i, k]) with
+    i < j, each once -- and gathers the results back into the (N, K) layout
+    (the mirror slot, j's slot for i, gets the contact seen from j). The
+    table is rebuilt with the list, so a step pays only gathers.
+
+    Attributes:
+      slot: (P,) flat index i K + k of each pair's primary slot (i < idx[i, k]), padded with N K.
+      source: (N, K) per slot, the row of the (2P + 1)-row table [pairs seen from i; pairs seen
+        from j; zeros] that holds its contact: p, P + p for a mirror slot, 2P for padding.
+      full: more pairs were listed than the table holds (the runner reallocates).
+    """
+
+    slot: Array
+    source: Array
+    full: Array
+
+    @property
+    def capacity(self) -> int:
+        return self.slot.shape[0]
+
+
+def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTable:
+    """The :class:`PairTable` of a symmetric full list ``idx`` (N, K), padded with N, for ``capacity`` pairs."""
+    n, k = idx.shape
+    flat_idx = idx.reshape(-1)
+    primary = (flat_idx < n) & (flat_idx > jnp.arange(n * k) // k)
+    rank = jnp.cumsum(primary) - 1
+    overflow = jnp.any(rank >= capacity)
+    slot = jnp.full(capacity + 1, n * k, jnp.int32).at[jnp.where(primary & (rank < capacity), rank, capacity)].set(
+        jnp.arange(n * k, dtype=jnp.int32))[:capacity]
+    listed = slot < n * k
+    s = jnp.where(listed, slot, 0)
+    i, j = s // k, jnp.where(listed, flat_idx[s], 0)
+    hit = idx[j] == i[:, None]  # j's slot for i: the list is symmetric, so there is one
+    mirror = jnp.where(listed & jnp.any(hit, axis=1), j * k + jnp.argmax(hit, axis=1), n * k)
+    p = jnp.arange(capacity, dtype=jnp.int32)
+    source = jnp.full(n * k + 1, 2 * capacity, jnp.int32).at[jnp.where(listed, slot, n * k)].set(p).at[mirror].set(capacity + p)
+    return PairTable(slot, source[:n * k].reshape(n, k), overflow if full is None else full | overflow)
+
+
+@pytree_dataclass
+class WallTable:
+    """The particle-wall pairs that can touch before the next rebuild, compacted.
+
+    A scene with W walls has N W particle-wall pairs, most of them far apart
+    (a settling 8,192-sphere box: 41k pairs, a few thousand near a wall). At a
+    build the table lists the pairs whose gap s - R (s the distance of the
+    centre from the plane) is below the skin; the list is rebuilt when a
+    particle has moved skin / 2 (as for the particle pairs) or a wall has moved
+    skin / 2 since, so no listed-out pair can have closed its gap. The wall
+    contacts are evaluated on the table and gathered back into the (N, W) layout.
+
+    Attributes:
+      particle, wall: (Q,) the pairs' particle and wall (padding: N and 0).
+      source: (N, W) per particle-wall pair, its row in the table (Q: not listed, zero).
+      reference_point: (W, dim) the walls' points at the build [m].
+      full: more pairs were near a wall than the table holds (the runner reallocates).
+    """
+
+    particle: Array
+    wall: Array
+    source: Array
+    reference_point: Array
+    full: Array
+
+    @property
+    def capacity(self) -> int:
+        return self.particle.shape[0]
+
+
+def _wall_gaps(position: Array, radius: Array, walls) -> Array:
+    """(N, W) gap s - R between each sphere and each plane (negative: overlap)."""
+    return dot(position[:, None] - walls.point[None], walls.normal[None]) - radius[:, None]
+
+
+def wall_table(position: Array, radius: Array, walls, skin: float, capacity: int, full: Array | None = None) -> WallTable:
+    """The :class:`WallTable` of the particle-wall pairs with a gap below ``skin``, for ``capacity`` pairs."""
+    n, w = position.shape[0], walls.point.shape[0]
+    near = (_wall_gaps(position, radius, walls) < skin).reshape(-1)
+    rank = jnp.cumsum(near) - 1
+    overflow = jnp.any(rank >= capacity)
+    flat = jnp.full(capacity + 1, n * w, jnp.int32).at[jnp.where(near & (rank < capacity), rank, capacity)].set(
+        jnp.arange(n * w, dtype=jnp.int32))[:capacity]
+    listed = flat < n * w
+    q = jnp.arange(capacity, dtype=jnp.int32)
+    source = jnp.full(n * w + 1, capacity, jnp.int32).at[jnp.where(listed, flat, n * w)].set(q)[:n * w].reshape(n, w)
+    return WallTable(jnp.where(listed, flat // w, n), jnp.where(listed, flat % w, 0), source, walls.point,
+                     overflow if full is None else full | overflow)
+
+
+def walls_of(nbrs) -> WallTable | None:
+    """The list's :class:`WallTable`, or ``None``."""
+    return getattr(nbrs, "walls", None)
+
+
+def pairs_of(nbrs) -> PairTable | None:
+    """The list's :class:`PairTable`, or ``None`` (jax-md lists, all pairs, ``compact=False``)."""
+    return getattr(nbrs, "pairs", None)
+
+
+def _pair_count(idx: Array) -> int:
+    n = idx.shape[0]
+    return int(jnp.sum((idx < n) & (idx > jnp.arange(n)[:, None])))
 
 
 def capacity_overflow(nbrs) -> bool:
-    """Host-side: did the list overflow a *capacity* (more slots needed), rather than its grid becoming too fine?"""
+    """Host-side: did the list overflow a *capacity* (more slots or pairs needed), rather than its grid becoming too fine?"""
+    return slots_overflow(nbrs) or pairs_overflow(nbrs)
+
+
+def slots_overflow(nbrs) -> bool:
+    """Host-side: was a row or a grid cell full at a build (more slots needed)?"""
     if isinstance(nbrs, CellList):
         return bool(nbrs.full)
     return bool(getattr(nbrs, "inner", nbrs).did_buffer_overflow)
+
+
+def pairs_overflow(nbrs) -> bool:
+    """Host-side: did the list's :class:`PairTable` or :class:`WallTable` overflow (more pairs than its capacity)?"""
+    return isinstance(nbrs, CellList) and any(t is not None and bool(t.full) for t in (nbrs.pairs, nbrs.walls))
+
+
+def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int) -> tuple[int, int, int]:
+    """Host-side: the extra row slots, pairs and wall pairs to reallocate with after ``nbrs`` overflowed (+25 % each)."""
+    if slots_overflow(nbrs):
+        extra_slots += max(4, nbrs.idx.shape[1] // 4)
+    if isinstance(nbrs, CellList) and nbrs.pairs is not None and bool(nbrs.pairs.full):
+        extra_pairs += max(64, nbrs.pairs.capacity // 4)
+    if isinstance(nbrs, CellList) and nbrs.walls is not None and bool(nbrs.walls.full):
+        extra_walls += max(64, nbrs.walls.capacity // 4)
+    return extra_slots, extra_pairs, extra_walls
 
 
 def _offsets(grid: tuple, periodic: bool) -> np.ndarray:
@@ -256,7 +400,9 @@ def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
         grid = np.asarray(nb.grid)
         too_fine = jnp.any((widths / jnp.asarray(grid, widths.dtype) < nb.reach) & jnp.asarray(grid >= 3))
     # the flags stay set until the runner reallocates (a later build that fits does not clear them)
-    return nb.replace(idx=idx, reference_position=x, reference_shape=shape, full=nb.full | cell_full | row_full, too_fine=nb.too_fine | too_fine)
+    pairs = None if nb.pairs is None else pair_table(idx, nb.pairs.capacity, nb.pairs.full)
+    return nb.replace(idx=idx, reference_position=x, reference_shape=shape, full=nb.full | cell_full | row_full, too_fine=nb.too_fine | too_fine,
+                      pairs=pairs)
 
 
 def _grid_for(extent: np.ndarray, reach: float, n: int) -> np.ndarray:
@@ -267,7 +413,8 @@ def _grid_for(extent: np.ndarray, reach: float, n: int) -> np.ndarray:
     return grid
 
 
-def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, cell) -> CellList:
+def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, cell, extra_pairs: int = 0, walls=None, radius=None,
+                    extra_walls: int = 0) -> CellList:
     reach = search.cutoff + search.skin
     n, dim = position.shape
     if cell is not None:
@@ -288,7 +435,7 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
         origin, size = tuple(float(v) for v in lower), extent / grid
         cell_size = tuple(float(v) for v in size)
         cell_volume = float(np.prod(size))
-    nb = CellList(jnp.zeros((n, 0), jnp.int32), x, shape, jnp.array(False), jnp.array(False), tuple(int(g) for g in grid),
+    nb = CellList(jnp.zeros((n, 0), jnp.int32), x, shape, jnp.array(False), jnp.array(False), None, None, tuple(int(g) for g in grid),
                   1, origin, cell_size, reach, search.skin)
     # cell capacity: the larger of today's occupancy and twice a cell at the densest packing of the mean particle
     occupancy = np.bincount(np.ravel_multi_index(np.asarray(_cell_coordinates(nb, x)).T, grid)).max()
@@ -298,12 +445,26 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     nb = nb.replace(cell_capacity=int(np.ceil(search.capacity_multiplier * max(occupancy, dense))))
     _, in_range, _ = _candidates(nb, x, shape)
     k = int(np.ceil(search.capacity_multiplier * int(jnp.max(jnp.sum(in_range, axis=1))))) + int(extra_capacity)
-    nb = nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32))
-    return _build(nb, x, shape)
+    nb = _build(nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32)), x, shape)
+    if not search.compact:
+        return nb
+    # pair capacity: today's pairs with the same head-room, at most every slot pair (then it cannot overflow)
+    pairs = min(int(np.ceil(search.capacity_multiplier * _pair_count(nb.idx))) + int(extra_pairs), n * nb.idx.shape[1] // 2)
+    nb = nb.replace(pairs=pair_table(nb.idx, max(pairs, 1)))
+    if walls is None or radius is None:
+        return nb
+    position = jnp.asarray(position)
+    near = int(jnp.sum(_wall_gaps(position, radius, walls) < search.skin))
+    capacity = min(int(np.ceil(search.capacity_multiplier * near)) + int(extra_walls), n * walls.count)
+    return nb.replace(walls=wall_table(position, radius, walls, search.skin, max(capacity, 1)))
 
 
-def _update_cells(nb: CellList, position: Array, history: Array, cell) -> tuple[CellList, Array]:
-    """Rebuild when some particle may have come within reach of one not listed (and remap the history)."""
+def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=None, radius=None) -> tuple[CellList, Array]:
+    """Rebuild when some particle may have come within reach of one not listed (and remap the history).
+
+    With a :class:`WallTable` (and the ``walls`` and ``radius`` it was built for) also when a
+    wall has moved skin / 2 since the build; the table is then rebuilt too.
+    """
     if nb.periodic:
         x = cell.fractional(position)
         du = x - nb.reference_position
@@ -315,11 +476,17 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell) -> tuple[
         x, shape = position, None
         du = x - nb.reference_position
         drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du)))
+    table = nb.walls if walls is not None and radius is not None else None
+    if table is not None:
+        moved = walls.point - table.reference_point
+        drift = jnp.maximum(drift, 2.0 * jnp.sqrt(jnp.max(dot(moved, moved))))
     rebuild = _any_in_batch(drift > nb.skin)
 
     def rebuilt(args):
         old, h = args
         new = _build(old, x, shape)
+        if table is not None:
+            new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
         return new, remap_history(old.idx, new.idx, h)
 
     return jax.lax.cond(rebuild, rebuilt, lambda args: args, (nb, history))
@@ -350,6 +517,8 @@ class NeighbourSearch:
       mean_radius: mean particle radius [m], sizes the grid's cell capacity.
       grid_margin: a periodic cell may shrink by a factor 1 / (1 + margin)
         before its grid is too fine and the list is reallocated.
+      compact: keep a :class:`PairTable` with the cell list, so that the contact
+        kernel runs on each listed pair once instead of on every slot.
     """
 
     cutoff: float
@@ -361,11 +530,12 @@ class NeighbourSearch:
     backend: str = "cells"
     mean_radius: float = 0.0
     grid_margin: float = 0.1
+    compact: bool = True
     _fns: Any = dataclasses.field(default=None, compare=False, repr=False)
 
     @classmethod
     def for_particles(cls, position, radius, skin: float | None = None, capacity_multiplier: float = 1.25, brute_force: bool = False,
-                      box=None, cell=None, backend: str = "cells"):
+                      box=None, cell=None, backend: str = "cells", compact: bool = True):
         """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark).
 
         With a periodic ``cell`` the list is built in fractional coordinates
@@ -380,7 +550,8 @@ class NeighbourSearch:
             raise ValueError(f"capacity_multiplier must be >= 1; got {capacity_multiplier}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
-        common = dict(capacity_multiplier=capacity_multiplier, brute_force=brute_force, backend=backend, mean_radius=float(radius.mean()))
+        common = dict(capacity_multiplier=capacity_multiplier, brute_force=brute_force, backend=backend, mean_radius=float(radius.mean()),
+                      compact=compact)
         if cell is not None:
             from .cell import check
 
@@ -408,13 +579,20 @@ class NeighbourSearch:
             )
         return cls(2 * r_max, skin, box=tuple(box.tolist()), periodic=False, _fns=fns, **common)
 
-    def allocate(self, position: Array, extra_capacity: int = 0, cell=None) -> NeighbourList:
+    def allocate(self, position: Array, extra_capacity: int = 0, cell=None, extra_pairs: int = 0, walls=None, radius=None,
+                 extra_walls: int = 0) -> NeighbourList:
+        """A list for ``position``: K = head-room x the longest row + ``extra_capacity`` slots.
+
+        A compact cell list also gets a :class:`PairTable` (head-room x today's pairs +
+        ``extra_pairs``) and, given the scene's ``walls`` and particle ``radius``, a
+        :class:`WallTable` (head-room x today's near-wall pairs + ``extra_walls``).
+        """
         if self.brute_force:
             return AllPairs.allocate(position)
         if self.periodic and cell is None:
             raise ValueError("this NeighbourSearch is periodic: allocate(position, cell=state.cell)")
         if self.backend == "cells":
-            return _allocate_cells(self, position, extra_capacity, cell if self.periodic else None)
+            return _allocate_cells(self, position, extra_capacity, cell if self.periodic else None, extra_pairs, walls, radius, extra_walls)
         if self.periodic:
             inner = self._fns.allocate(cell.fractional(position), extra_capacity=extra_capacity, box=cell.shape)
             return PeriodicList(inner, cell.shape)
@@ -453,7 +631,7 @@ def remap_history(old_idx: Array, new_idx: Array, history: Array) -> Array:
     return jnp.where(found, moved, 0.0)
 
 
-def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, reach: float, skin: float):
+def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, reach: float, skin: float, walls=None, radius=None):
     """Update a list in a deforming periodic cell and remap ``history`` if it was rebuilt.
 
     A pair listed out at the last build was farther than ``reach`` = cutoff +
@@ -466,7 +644,7 @@ def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, 
     if isinstance(nbrs, AllPairs):
         return nbrs, history
     if isinstance(nbrs, CellList):
-        return _update_cells(nbrs, position, history, cell)
+        return _update_cells(nbrs, position, history, cell, walls, radius)
     s = cell.fractional(position)
     inner = nbrs.inner
     du = s - inner.reference_position
@@ -482,10 +660,13 @@ def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, 
     return new, history
 
 
-def update(nbrs: NeighbourList, position: Array, history: Array):
-    """Update the list for ``position`` and remap ``history`` if it was rebuilt."""
+def update(nbrs: NeighbourList, position: Array, history: Array, walls=None, radius=None):
+    """Update the list for ``position`` and remap ``history`` if it was rebuilt.
+
+    ``walls`` and ``radius`` keep a list's :class:`WallTable` current (ignored without one).
+    """
     if isinstance(nbrs, CellList):
-        return _update_cells(nbrs, position, history, None)
+        return _update_cells(nbrs, position, history, None, walls, radius)
     new = nbrs.update(position)
     if isinstance(nbrs, AllPairs):
         return new, history

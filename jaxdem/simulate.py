@@ -165,7 +165,7 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         search = nl.NeighbourSearch.for_particles(state.position, state.radius, cell=state.cell)
     if search.periodic != (state.cell is not None) and not search.brute_force:
         raise ValueError("the NeighbourSearch must be built with cell=state.cell for a periodic state (and without one otherwise)")
-    nbrs = search.allocate(state.position, cell=state.cell)
+    nbrs = search.allocate(state.position, cell=state.cell, walls=state.walls, radius=state.radius)
     dim = state.dim
     width = system.model.history_width(dim)  # dim for Hertz/linear x Mindlin/Coulomb (contact.model)
     history = jnp.zeros(nbrs.idx.shape + (width,), state.position.dtype)
@@ -231,11 +231,12 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     state = half_kick(sim.state, dt, rotation)
     state = drift(state, dt, rotation)
     if state.cell is None:
-        nbrs, history = nl.update(sim.neighbours, state.position, sim.history)
+        nbrs, history = nl.update(sim.neighbours, state.position, sim.history, state.walls, state.radius)
     else:
         reach = sim.search.cutoff + sim.search.skin
-        nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin)
-    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt, sim.bonds)
+        nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin, state.walls,
+                                           state.radius)
+    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt, sim.bonds, nl.pairs_of(nbrs), nl.walls_of(nbrs))
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
     ledger = sim.ledger
@@ -295,14 +296,36 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     finite = jnp.all(jnp.isfinite(state.position), axis=-1) & jnp.all(jnp.isfinite(state.velocity), axis=-1)
     finite = finite & jnp.all(jnp.isfinite(state.angular_velocity.reshape(state.count, -1)), axis=-1)
     r = state.radius
-    j = jnp.where(nbrs.idx < state.count, nbrs.idx, 0)
-    too_deep = jnp.any(inter.particle.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[:, None], r[j]), axis=-1)
-    unstable = jnp.zeros(state.count, bool)
     inverse_mass = jnp.where(state.driven, 0.0, 1.0 / state.mass)
-    if state.clumps is None:
-        m_eff = 1.0 / jnp.maximum(inverse_mass[:, None] + inverse_mass[j], 1e-300)
-        unstable = jnp.any(dt * dt * inter.particle.normal_stiffness > 4.0 * m_eff, axis=-1)
-    if inter.wall is not None:
+    first_pair = jnp.asarray(state.count)  # with a pair table: the lower particle of the first failing pair (N: none)
+    deep_pairs = unstable_pairs = jnp.array(False)
+    if inter.pairs is None:
+        j = jnp.where(nbrs.idx < state.count, nbrs.idx, 0)
+        too_deep = jnp.any(inter.particle.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[:, None], r[j]), axis=-1)
+        unstable = jnp.zeros(state.count, bool)
+        if state.clumps is None:
+            m_eff = 1.0 / jnp.maximum(inverse_mass[:, None] + inverse_mass[j], 1e-300)
+            unstable = jnp.any(dt * dt * inter.particle.normal_stiffness > 4.0 * m_eff, axis=-1)
+    else:  # the same checks once per listed pair (the pair's lower index is reported)
+        i, j, out = inter.pairs.i, inter.pairs.j, inter.pairs.output
+        deep_pair = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[i], r[j])
+        unstable_pair = jnp.zeros_like(deep_pair)
+        if state.clumps is None:
+            m_eff = 1.0 / jnp.maximum(inverse_mass[i] + inverse_mass[j], 1e-300)
+            unstable_pair = dt * dt * out.normal_stiffness > 4.0 * m_eff
+        first_pair = jnp.min(jnp.where(deep_pair | unstable_pair, i, state.count))
+        deep_pairs, unstable_pairs = jnp.any(deep_pair), jnp.any(unstable_pair)
+        too_deep = unstable = jnp.zeros(state.count, bool)
+    if inter.listed_walls is not None:  # once per listed particle-wall pair
+        p, out = inter.listed_walls.particle, inter.listed_walls.output
+        p0 = jnp.where(p < state.count, p, 0)
+        deep_wall = out.overlap > MAX_OVERLAP_RATIO * r[p0]
+        unstable_wall = jnp.zeros_like(deep_wall)
+        if state.clumps is None:
+            unstable_wall = dt * dt * out.normal_stiffness > 4.0 / jnp.maximum(inverse_mass[p0], 1e-300)
+        first_pair = jnp.minimum(first_pair, jnp.min(jnp.where(deep_wall | unstable_wall, p, state.count)))
+        deep_pairs, unstable_pairs = deep_pairs | jnp.any(deep_wall), unstable_pairs | jnp.any(unstable_wall)
+    elif inter.wall is not None:
         too_deep = too_deep | jnp.any(inter.wall.overlap > MAX_OVERLAP_RATIO * r[:, None], axis=-1)
         if state.clumps is None:
             m_wall = 1.0 / jnp.maximum(inverse_mass, 1e-300)
@@ -311,10 +334,11 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     code = (
         jnp.where(nbrs.did_buffer_overflow, NEIGHBOUR_OVERFLOW, 0)
         | jnp.where(jnp.all(finite), 0, NON_FINITE)
-        | jnp.where(jnp.any(too_deep), EXCESSIVE_OVERLAP, 0)
-        | jnp.where(jnp.any(unstable), UNSTABLE_STEP, 0)
+        | jnp.where(jnp.any(too_deep) | deep_pairs, EXCESSIVE_OVERLAP, 0)
+        | jnp.where(jnp.any(unstable) | unstable_pairs, UNSTABLE_STEP, 0)
     ).astype(jnp.int32)
-    return code, jnp.where(jnp.any(bad), jnp.argmax(bad), -1).astype(jnp.int32)
+    first = jnp.minimum(jnp.where(jnp.any(bad), jnp.argmax(bad), state.count), first_pair)
+    return code, jnp.where(first < state.count, first, -1).astype(jnp.int32)
 
 
 def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int | None = None) -> SimState:
@@ -422,11 +446,17 @@ def _trajectory(times: list, steps: list, chunks: list) -> Trajectory:
     return Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
 
 
-def reallocate(sim: SimState, extra_capacity: int) -> SimState:
-    """A larger neighbour list at the current positions, with the history carried over."""
+def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_walls: int = 0) -> SimState:
+    """A larger neighbour list at the current positions, with the history carried over.
+
+    ``extra_capacity`` slots per row, ``extra_pairs`` pairs in the compact pair
+    table and ``extra_walls`` in the wall table, beyond the head-room the search
+    allocates for today's state.
+    """
     if sim.search is None:
         raise ValueError("this SimState has no NeighbourSearch; create it with jaxdem.init")
-    new = sim.search.allocate(sim.state.position, extra_capacity=extra_capacity, cell=sim.state.cell)
+    new = sim.search.allocate(sim.state.position, extra_capacity=extra_capacity, cell=sim.state.cell, extra_pairs=extra_pairs,
+                              walls=sim.state.walls, radius=sim.state.radius, extra_walls=extra_walls)
     history = jax.jit(nl.remap_history)(sim.neighbours.idx, new.idx, sim.history)
     return sim.replace(neighbours=new, history=history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32),
                        error_particle=-jnp.ones((), jnp.int32))
@@ -479,21 +509,21 @@ def run(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n_steps, unit="step", desc="jaxdem", dynamic_ncols=True)
-    done, extra = 0, 0
+    done, extra, extra_pairs, extra_walls = 0, 0, 0, 0
     while done < total_records:
         n = min(per_chunk, total_records - done)
         new, (t, k, obs) = _chunk(system, sim, n, every, fields)
         code = int(new.error)
         if code & NEIGHBOUR_OVERFLOW:
-            if nl.capacity_overflow(new.neighbours):  # a row or a cell is full: more slots
-                extra += max(4, sim.neighbours.idx.shape[1] // 4)
+            if nl.capacity_overflow(new.neighbours):  # a row, a cell or the pair table is full: more slots
+                extra, extra_pairs, extra_walls = nl.grown_capacity(new.neighbours, extra, extra_pairs, extra_walls)
             else:  # a deforming periodic cell outgrew its grid within the chunk: a new grid, shorter chunks
                 if n == 1:
                     raise RuntimeError(f"the neighbour grid became too fine within one record ({every} steps); lower record_every")
                 per_chunk = max(1, n // 2)
             log.info("neighbour list overflow in steps %d-%d: reallocating (K = %d + %d) and re-running the chunk",
                      int(sim.step), int(sim.step) + n * every, sim.neighbours.idx.shape[1], extra)
-            sim = reallocate(sim, extra)
+            sim = reallocate(sim, extra, extra_pairs, extra_walls)
             continue
         if code:
             err = SimulationError(code, int(new.error_step), int(new.error_particle))

@@ -23,7 +23,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from ..errors import NEIGHBOUR_OVERFLOW, SimulationError
-from ..neighbours import capacity_overflow
+from ..neighbours import capacity_overflow, grown_capacity
 from ..simulate import reallocate
 from .control import LabState, Stage, lab_step, start
 from .stress import box_extent, kinetic_stress
@@ -88,14 +88,14 @@ def run_stage(
     if len(stage.stress_controlled) != lab.sim.state.dim:
         raise ValueError(f"Stage has {len(stage.stress_controlled)} axes but the scene is {lab.sim.state.dim}-dimensional")
     total = n_steps // record_every
-    done, extra, chunks, per_chunk = 0, 0, [], records_per_chunk
+    done, extra, extra_pairs, extra_walls, chunks, per_chunk = 0, 0, 0, 0, [], records_per_chunk
     while done < total:
         n = min(per_chunk, total - done)
         new, obs = _lab_chunk(system, stage, lab, n, record_every)
         code = int(new.sim.error)
         if code & NEIGHBOUR_OVERFLOW:
-            if capacity_overflow(new.sim.neighbours):  # a row or a cell is full: more slots
-                extra += max(4, lab.sim.neighbours.idx.shape[1] // 4)
+            if capacity_overflow(new.sim.neighbours):  # a row, a cell or the pair table is full: more slots
+                extra, extra_pairs, extra_walls = grown_capacity(new.sim.neighbours, extra, extra_pairs, extra_walls)
             else:  # the cell shrank past the grid's margin within the chunk: shorter chunks
                 if n == 1:
                     raise RuntimeError(
@@ -104,7 +104,7 @@ def run_stage(
                     )
                 per_chunk = max(1, n // 2)
             log.info("lab: neighbour list overflow: reallocating (K + %d, %d records per chunk) and re-running the chunk", extra, per_chunk)
-            lab = lab.replace(sim=reallocate(lab.sim, extra))
+            lab = lab.replace(sim=reallocate(lab.sim, extra, extra_pairs, extra_walls))
             continue
         if code:
             raise SimulationError(code, int(new.sim.error_step), int(new.sim.error_particle))

@@ -1,0 +1,139 @@
+"""The compact pair and wall tables (neighbours.PairTable, WallTable) against the per-slot path they replace."""
+
+import jax
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxdem as jd
+from jaxdem import errors, forces, neighbours as nl, simulate
+from helpers import random_cluster
+
+
+def _scene(dim, n=80, seed=0, walls=True, lid_speed=0.0):
+    x, r, side = random_cluster(n, dim, key=seed, polydispersity=2.0, packing=0.5 if dim == 2 else 0.35)
+    mats = jd.Materials.create([5e6, 2e7], [0.3, 0.25], [2500.0, 2000.0], friction=[0.5, 0.3], restitution=[0.5, 0.8])
+    rng = np.random.default_rng(seed + 1)
+    planes = None
+    if walls:
+        planes = jd.box_walls(np.zeros(dim), np.full(dim, side))
+        velocity = np.zeros((2 * dim, dim))
+        velocity[-1, -1] = -lid_speed  # the upper wall of the last axis moves in
+        planes = planes.replace(velocity=jnp.asarray(velocity))
+    state = jd.State.create(
+        x, r, mats, material=rng.integers(0, 2, n), velocity=rng.normal(0, 0.05, (n, dim)),
+        angular_velocity=rng.normal(0, 20.0, (n, 1 if dim == 2 else 3)), walls=planes,
+    )
+    system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), mats, jnp.asarray(1e-6), jnp.asarray(np.eye(dim)[-1] * -9.81))
+    return system, state
+
+
+def _pair(system, state, compact, **kw):
+    search = jd.NeighbourSearch.for_particles(state.position, state.radius, compact=compact, **kw)
+    return jd.init(system, state, search, check=False)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_compact_run_equals_per_slot_run(dim):
+    """Same trajectory, forces, torques, particle and wall histories as the per-slot path, through rebuilds."""
+    system, state = _scene(dim, lid_speed=0.5)
+    a, b = _pair(system, state, True), _pair(system, state, False)
+    assert a.neighbours.pairs is not None and a.neighbours.walls is not None
+    assert b.neighbours.pairs is None and b.neighbours.walls is None
+    assert a.neighbours.pairs.capacity < a.neighbours.idx.size // 2  # fewer evaluations than slots
+    assert a.neighbours.walls.capacity < state.count * state.walls.count
+    ref = np.asarray(a.neighbours.reference_position)
+    a, _ = jd.run(system, a, 600)
+    b, _ = jd.run(system, b, 600)
+    assert not np.array_equal(ref, np.asarray(a.neighbours.reference_position)), "the list was never rebuilt"
+    scale = float(np.abs(b.state.force).max())
+    np.testing.assert_allclose(a.state.position, b.state.position, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a.state.force, b.state.force, rtol=0, atol=1e-9 * scale)
+    np.testing.assert_allclose(a.state.torque, b.state.torque, rtol=0, atol=1e-9 * float(np.abs(b.state.torque).max()))
+    np.testing.assert_allclose(a.history, b.history, rtol=0, atol=1e-9 * float(np.abs(b.history).max()))
+    np.testing.assert_allclose(a.wall_history, b.wall_history, rtol=0, atol=1e-9 * float(np.abs(b.wall_history).max()))
+    np.testing.assert_allclose(a.wall_force, b.wall_force, rtol=0, atol=1e-9 * scale)
+    assert float(np.abs(b.wall_history).max()) > 0 and float(np.abs(b.history).max()) > 0  # contacts with history were compared
+
+
+def test_per_slot_outputs_are_the_mirrored_pairs():
+    """Every per-slot output gathered from the table equals the contact evaluated in that slot."""
+    system, state = _scene(3, walls=False, seed=3)
+    sim = _pair(system, state, True)
+    sim, _ = jd.run(system, sim, 200)  # tangential history in the slots
+    pairs = sim.neighbours.pairs
+    listed = np.asarray(pairs.slot) < sim.neighbours.idx.size
+    k = sim.neighbours.idx.shape[1]
+    i, j = np.asarray(pairs.slot)[listed] // k, np.asarray(sim.neighbours.idx).reshape(-1)[np.asarray(pairs.slot)[listed]]
+    assert np.all(i < j) and len(set(zip(i, j))) == len(i)  # each pair once, from its lower index
+    assert len(i) == int(np.sum(np.asarray(sim.neighbours.idx) < state.count)) // 2
+    compact = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, system.dt, pairs)
+    per_slot = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, system.dt)
+    assert int(np.sum(np.asarray(per_slot.overlap) > 0)) > 10  # contacts, not only listed pairs
+    for name in per_slot._fields:
+        want, got = getattr(per_slot, name), getattr(compact, name)
+        if want is None:
+            continue
+        scale = max(float(np.abs(want).max()), 1e-300)
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * scale, err_msg=name)
+
+
+def test_a_moving_wall_rebuilds_the_wall_table():
+    """A wall that advances skin / 2 triggers a rebuild, so its new contacts are never missed."""
+    system, state = _scene(3, n=60, seed=2, lid_speed=0.0)
+    skin = 0.2 * float(state.radius.max())
+    sim = _pair(system, state, True)
+    table = sim.neighbours.walls
+    moved = state.walls.point.at[-1, -1].add(-0.6 * skin)  # the lid moves in by 0.6 skin: a rebuild is due
+    new, _ = nl.update(sim.neighbours, state.position, sim.history, state.walls.replace(point=moved), state.radius)
+    np.testing.assert_allclose(new.walls.reference_point, moved)
+    assert not np.array_equal(np.asarray(new.walls.source), np.asarray(table.source))
+    still, _ = nl.update(sim.neighbours, state.position, sim.history, state.walls.replace(point=state.walls.point.at[-1, -1].add(-0.4 * skin)),
+                         state.radius)
+    np.testing.assert_array_equal(still.walls.reference_point, table.reference_point)  # within skin / 2: no rebuild
+
+
+def test_table_overflow_is_recovered_without_losing_steps():
+    """Tables sized for a loose state overflow as it compacts; the runner reallocates and re-runs the chunk."""
+    system, state = _scene(3, n=100, seed=5, walls=False)
+    system = system.replace(dt=jnp.asarray(2e-6))
+    centre = state.position.mean(0)
+    state = state.replace(position=centre + 1.15 * (state.position - centre), velocity=-(state.position - centre) * 100.0)
+    tight = _pair(system, state, True, capacity_multiplier=1.0)
+    roomy = _pair(system, state, False, capacity_multiplier=4.0)
+    p0 = tight.neighbours.pairs.capacity
+    tight, ta = jd.run(system, tight, 1000, record_every=250, record=("position",))
+    roomy, tb = jd.run(system, roomy, 1000, record_every=250, record=("position",))
+    assert tight.neighbours.pairs.capacity > p0, "the pair table never overflowed: the test does not test anything"
+    assert not nl.capacity_overflow(tight.neighbours)
+    np.testing.assert_allclose(ta["position"], tb["position"], rtol=0, atol=1e-12)
+
+
+def test_compact_errors_name_the_particle():
+    """The per-pair error checks report the same bit and particle as the per-slot ones."""
+    system, state = _scene(3, n=40, seed=4, walls=False)
+    x = np.asarray(state.position).copy()
+    x[7] = x[3] + np.array([0.6, 0, 0]) * float(state.radius[3] + state.radius[7])  # pair (3, 7) overlaps by far more than R/2
+    state = state.replace(position=jnp.asarray(x))
+    for compact in (True, False):
+        sim = _pair(system, state, compact)
+        with pytest.raises(jd.SimulationError) as info:
+            jd.run(system, sim, 10)
+        assert info.value.code & errors.EXCESSIVE_OVERLAP and info.value.particle == 3 and info.value.step == 1
+
+
+def test_gradient_through_compact_tables_matches_per_slot():
+    """jax.grad through a rollout on the compact tables equals the per-slot path's."""
+    system, state = _scene(2, n=30, seed=6, lid_speed=0.2)
+    out = []
+    for compact in (True, False):
+        sim = _pair(system, state, compact)
+
+        def loss(log_e, sim=sim):
+            s = system.replace(materials=system.materials.replace(young=jnp.exp(log_e)))
+            end = simulate.rollout(s, sim, 100)
+            return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force)
+
+        out.append(jax.grad(loss)(jnp.log(system.materials.young)))
+    np.testing.assert_allclose(out[0], out[1], rtol=1e-9, atol=1e-12 * float(np.abs(out[1]).max()))
+    assert float(np.abs(out[1]).max()) > 0
