@@ -70,9 +70,10 @@ def run_jaxdem(steps: int, precision: int, capacity: int = 16) -> dict:
     dtype = jnp.float64 if precision == 64 else jnp.float32
     system, state, search = scenes.settle(A, dtype=dtype)
     sim = jd.init(system, state, search)
-    k0 = sim.neighbours.idx.shape[1]
-    if k0 < capacity:  # sized once for the settled pack (settle_benchmark.py does the same)
-        sim = simulate.reallocate(sim, capacity - k0)
+    # sized once for the settled pack (settle_benchmark.py does the same): K slots, 4 N pairs, N wall pairs
+    n = state.count
+    k0, p0, q0 = sim.neighbours.idx.shape[1], sim.neighbours.pairs.capacity, sim.neighbours.walls.capacity
+    sim = simulate.reallocate(sim, max(capacity - k0, 0), max(4 * n - p0, 0), max(n - q0, 0))
 
     def run(theta, _):
         mats = system.materials
@@ -96,7 +97,8 @@ def run_jaxdem(steps: int, precision: int, capacity: int = 16) -> dict:
     n = state.count
     return dict(code="jaxdem", version=jd.__version__, precision=precision, sets=len(mu), N=n, steps=steps, compile_s=round(compile_s, 2),
                 loop_s=round(loop_s, 2), wall_s=round(loop_s + compile_s, 2), particle_steps_per_s=len(mu) * n * steps / loop_s,
-                zmean=z.mean(axis=1).tolist(), K=capacity, jax=jax.__version__)
+                zmean=z.mean(axis=1).tolist(), K=capacity, P=sim.neighbours.pairs.capacity, Q=sim.neighbours.walls.capacity,
+                jax=jax.__version__)
 
 
 def liggghts_deck(mu: float, e: float) -> str:

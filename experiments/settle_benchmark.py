@@ -47,13 +47,15 @@ def summarize(state, width):
     )
 
 
-def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int):
+def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs: float = 4.0, wall_pairs: float = 1.0):
     dtype = jnp.float64 if precision == 64 else jnp.float32
     system, state, search = scenes.settle(a, dtype=dtype)
     sim = jd.init(system, state, search)
-    k0 = sim.neighbours.idx.shape[1]
-    if k0 < capacity:  # a settled pack needs ~16 slots; size the list once instead of overflowing
-        sim = simulate.reallocate(sim, capacity - k0)
+    # size the list once for the settled pack instead of overflowing as it forms: ~16 slots per row, ~3.2
+    # listed pairs per particle (the compact pair table), and at most one wall within the skin per particle
+    n = state.count
+    k0, p0, q0 = sim.neighbours.idx.shape[1], sim.neighbours.pairs.capacity, sim.neighbours.walls.capacity
+    sim = simulate.reallocate(sim, max(capacity - k0, 0), max(int(pairs * n) - p0, 0), max(int(wall_pairs * n) - q0, 0))
     # compile time: the chunk compiled ahead of time on its own
     t0 = time.perf_counter()
     simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=()).compile()
@@ -68,7 +70,7 @@ def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int):
     out = dict(
         code="jaxdem", version=jd.__version__, precision=precision, a=a, steps=steps, chunk=chunk,
         compile_s=round(compile_s, 2), loop_s=round(loop, 2), particle_steps_per_s=state.count * steps / loop,
-        K=int(sim.neighbours.idx.shape[1]), date=datetime.date.today().isoformat(), machine=platform.processor() or platform.machine(),
+        K=int(sim.neighbours.idx.shape[1]), P=sim.neighbours.pairs.capacity, Q=sim.neighbours.walls.capacity, date=datetime.date.today().isoformat(), machine=platform.processor() or platform.machine(),
         jax=jax.__version__, devices=str(jax.devices()),
     )
     out.update(summarize(sim.state, a * scenes.SETTLE_SPACING))
@@ -81,12 +83,14 @@ def main(argv=None):
     p.add_argument("--precision", type=int, nargs="+", default=[32, 64])
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--chunk", type=int, default=1_000)
-    p.add_argument("--capacity", type=int, default=16)
+    p.add_argument("--capacity", type=int, default=16, help="row slots K of the neighbour list")
+    p.add_argument("--pairs", type=float, default=4.0, help="pair-table capacity per particle")
+    p.add_argument("--wall-pairs", type=float, default=1.0, help="wall-table capacity per particle")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "settle.jsonl"))
     args = p.parse_args(argv)
     for a in args.sizes:
         for precision in args.precision:
-            res = run_one(a, precision, args.steps, args.chunk, args.capacity)
+            res = run_one(a, precision, args.steps, args.chunk, args.capacity, args.pairs, args.wall_pairs)
             line = json.dumps(res)
             print(line, flush=True)
             with open(args.out, "a") as f:

@@ -344,7 +344,11 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
 def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int | None = None) -> SimState:
     """``n_steps`` steps in one ``lax.scan`` (pure: for ``jit``, ``grad`` and ``vmap``).
 
-    No overflow handling: allocate the neighbour list with enough capacity.
+    No overflow handling: allocate the neighbour list with enough capacity
+    (``reallocate(sim, extra_slots, extra_pairs, extra_walls)``: a cell list's pair
+    and wall tables are sized for today's contacts with 25 % head-room, so a
+    rollout that compacts a loose state needs more) and check
+    ``NEIGHBOUR_OVERFLOW`` in the returned ``error``.
     With ``checkpoint_every`` the scan runs in checkpointed blocks so that
     reverse-mode memory grows with n_steps / checkpoint_every.
     """
