@@ -34,7 +34,7 @@ def main():
     rows = [("Hertz + Mindlin, walls, gravity (settle)", timed(system, sim))]
     frictionless = system.replace(model=jd.ContactModel(jd.Hertz()))
     rows.append(("frictionless (no tangential law, no rotation)", timed(frictionless, jd.init(frictionless, sim.state, search, check=False))))
-    no_walls = sim.replace(state=sim.state.replace(walls=None), wall_history=None, wall_force=None)
+    no_walls = sim.replace(state=sim.state.replace(walls=None), wall_history=None, wall_force=None, neighbours=sim.neighbours.replace(walls=None))
     rows.append(("no walls", timed(system, no_walls)))
     no_gravity = system.replace(gravity=None)
     rows.append(("no gravity", timed(no_gravity, sim)))
@@ -42,6 +42,8 @@ def main():
     rows.append(("+ energy bookkeeping", timed(energy, jd.init(energy, sim.state, search, check=False))))
     rows.append(("+ recording positions every 10 steps", timed(system, sim, record_every=10, record=("position",))))
     rows.append(("+ recording contacts every 100 steps", timed(system, sim, record_every=100, record=("contacts",))))
+    per_slot = sim.replace(neighbours=sim.neighbours.replace(pairs=None, walls=None))
+    rows.append(("per-slot contacts (no pair or wall table)", timed(system, per_slot)))
     base = rows[0][1]
     print("| variant | ms / step | relative |\n|---|---|---|")
     for name, ms in rows:
