@@ -196,6 +196,18 @@ class ListedWallContacts(NamedTuple):
     output: ContactOutput  # (Q, ...)
 
 
+def listed_wall_pairs(system, state: State, table) -> tuple[Contact, PairMaterial]:
+    """Contacts and effective materials of the particle-wall pairs of a :class:`~jaxdem.neighbours.WallTable`, (Q,)."""
+    listed = table.particle < state.count
+    p = jnp.where(listed, table.particle, 0)
+    walls = state.walls
+    c = sphere_plane(
+        state.position[p], state.velocity[p], state.angular_velocity[p], state.radius[p], state.mass[p],
+        walls.point[table.wall], walls.normal[table.wall], walls.velocity[table.wall], system.model.needs_rotation,
+    )
+    return c._replace(active=c.active & listed), system.materials.pair(state.material[p], walls.material[table.wall])
+
+
 def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
     """The contact model on the particle-wall pairs of ``table``.
 
@@ -206,13 +218,7 @@ def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
     n, w = state.count, state.walls.count
     listed = table.particle < n
     p = jnp.where(listed, table.particle, 0)
-    walls = state.walls
-    c = sphere_plane(
-        state.position[p], state.velocity[p], state.angular_velocity[p], state.radius[p], state.mass[p],
-        walls.point[table.wall], walls.normal[table.wall], walls.velocity[table.wall], system.model.needs_rotation,
-    )
-    c = c._replace(active=c.active & listed)
-    mat = system.materials.pair(state.material[p], walls.material[table.wall])
+    c, mat = listed_wall_pairs(system, state, table)
     out = system.model(c, mat, wall_history.reshape((n * w,) + wall_history.shape[2:])[p * w + table.wall], dt)
     out = jax.tree.map(lambda a: jnp.where(listed.reshape(listed.shape + (1,) * (a.ndim - 1)), a, 0), out)
 

@@ -34,7 +34,7 @@ from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
 from .damping import validate as damping_validate
 from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, UNSTABLE_STEP, SimulationError
-from .forces import Interactions, interactions, particle_pairs, wall_pairs
+from .forces import Interactions, interactions, listed_pairs, listed_wall_pairs, particle_pairs, wall_pairs
 from .integrate import drift, half_kick
 from .materials import Materials
 from .state import State, overlaps
@@ -241,7 +241,7 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     state = half_kick(state, dt, rotation)
     ledger = sim.ledger
     if system.track_energy:
-        ledger = _account(system, ledger, state, nbrs.idx, inter, dt)
+        ledger = _account(system, ledger, state, nbrs, inter, dt)
     error, particle = _errors(state, nbrs, inter, dt)
     first = (sim.error == 0) & (error != 0)
     return SimState(
@@ -251,29 +251,40 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
     ), inter
 
 
-def _account(system: System, ledger: Ledger, state: State, idx: Array, inter: Interactions, dt) -> Ledger:
+def _account(system: System, ledger: Ledger, state: State, nbrs, inter: Interactions, dt) -> Ledger:
     """Add this step's dissipated and boundary work.
 
     In velocity Verlet a force F_k evaluated at step k does exactly the work
     dt F_k . v_k on the kinetic energy, with v_k the *full-step* velocity (the
     half kicks on either side average to it). So each dashpot's dissipation is
     dt F_damp . v_rel(k), with the contact-point relative velocity recomputed
-    from the velocities at the end of the step. Particle pairs appear twice.
+    from the velocities at the end of the step. Particle pairs appear twice
+    in the (N, K) slots (weight 1/2), once in a pair table.
     """
-    v = particle_pairs(system, state, idx)[0].velocity
+    idx = nbrs.idx
     def works(out, vel, weight):
         power = lambda f: weight * dt * jnp.sum(f * vel)
         return power(out.normal_damping_force), power(out.tangential_damping_force), power(out.tangential_spring_force)
 
-    nd, td, ts = works(inter.particle, v, -0.5)
+    if inter.pairs is not None:  # once per listed pair (the same sums, each pair once)
+        v = listed_pairs(system, state, idx, nbrs.pairs.slot)[0].velocity
+        nd, td, ts = works(inter.pairs.output, v, -1.0)
+    else:
+        v = particle_pairs(system, state, idx)[0].velocity
+        nd, td, ts = works(inter.particle, v, -0.5)
     bw = jnp.zeros((), nd.dtype)
     contact_force = jnp.sum(inter.particle.force, axis=1)
     if inter.wall is not None:
         walls = state.walls
-        vw = wall_pairs(system, state)[0].velocity
-        a, b, c = works(inter.wall, vw, -1.0)
+        if inter.listed_walls is not None:
+            vw = listed_wall_pairs(system, state, nbrs.walls)[0].velocity
+            a, b, c = works(inter.listed_walls.output, vw, -1.0)
+            bw = bw + dt * jnp.sum(inter.listed_walls.output.force * walls.velocity[inter.listed_walls.wall])
+        else:
+            vw = wall_pairs(system, state)[0].velocity
+            a, b, c = works(inter.wall, vw, -1.0)
+            bw = bw + dt * jnp.sum(inter.wall.force * walls.velocity[None])
         nd, td, ts = nd + a, td + b, ts + c
-        bw = bw + dt * jnp.sum(inter.wall.force * walls.velocity[None])
         contact_force = contact_force + jnp.sum(inter.wall.force, axis=1)
     bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], contact_force * state.velocity, 0.0))
     if system.applied_force is not None:

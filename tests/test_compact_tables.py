@@ -137,3 +137,16 @@ def test_gradient_through_compact_tables_matches_per_slot():
         out.append(jax.grad(loss)(jnp.log(system.materials.young)))
     np.testing.assert_allclose(out[0], out[1], rtol=1e-9, atol=1e-12 * float(np.abs(out[1]).max()))
     assert float(np.abs(out[1]).max()) > 0
+
+
+def test_energy_ledger_on_compact_tables_matches_per_slot():
+    """The dissipated and boundary work booked once per listed pair equal the per-slot ledger (moving lid, friction, dashpots)."""
+    system, state = _scene(3, n=60, seed=7, lid_speed=0.5)
+    system = system.replace(track_energy=True)
+    a, b = _pair(system, state, True), _pair(system, state, False)
+    a, _ = jd.run(system, a, 400)
+    b, _ = jd.run(system, b, 400)
+    for name in ("normal_damping", "tangential_damping", "tangential_spring_work", "boundary_work"):
+        want, got = float(getattr(b.ledger, name)), float(getattr(a.ledger, name))
+        assert want != 0.0, name
+        np.testing.assert_allclose(got, want, rtol=1e-9, err_msg=name)
