@@ -325,13 +325,14 @@ def pairs_overflow(nbrs) -> bool:
 
 
 def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int) -> tuple[int, int, int]:
-    """Host-side: the extra row slots, pairs and wall pairs to reallocate with after ``nbrs`` overflowed (+25 % each)."""
+    """Host-side: the extra row slots (+25 %), pairs and wall pairs (+100 %: tables fill faster than rows as a
+    packing compacts) to reallocate with after ``nbrs`` overflowed."""
     if slots_overflow(nbrs):
         extra_slots += max(4, nbrs.idx.shape[1] // 4)
     if isinstance(nbrs, CellList) and nbrs.pairs is not None and bool(nbrs.pairs.full):
-        extra_pairs += max(64, nbrs.pairs.capacity // 4)
+        extra_pairs += max(64, nbrs.pairs.capacity)
     if isinstance(nbrs, CellList) and nbrs.walls is not None and bool(nbrs.walls.full):
-        extra_walls += max(64, nbrs.walls.capacity // 4)
+        extra_walls += max(64, nbrs.walls.capacity)
     return extra_slots, extra_pairs, extra_walls
 
 
@@ -413,6 +414,16 @@ def _grid_for(extent: np.ndarray, reach: float, n: int) -> np.ndarray:
     return grid
 
 
+def _table_size(wanted: float, largest: int) -> int:
+    """A table capacity: ``wanted`` rounded up to the next eighth of ``largest`` (the most it can ever need), at most that.
+
+    Coarse sizes make reallocations land on shapes that are already compiled
+    (a compaction that grows its tables several times compiles a few chunks, not one per reallocation).
+    """
+    step = max(int(np.ceil(largest / 8)), 1)
+    return max(min(int(np.ceil(wanted / step)) * step, largest), 1)
+
+
 def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, cell, extra_pairs: int = 0, walls=None, radius=None,
                     extra_walls: int = 0) -> CellList:
     reach = search.cutoff + search.skin
@@ -449,14 +460,14 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     if not search.compact:
         return nb
     # pair capacity: today's pairs with the same head-room, at most every slot pair (then it cannot overflow)
-    pairs = min(int(np.ceil(search.capacity_multiplier * _pair_count(nb.idx))) + int(extra_pairs), n * nb.idx.shape[1] // 2)
-    nb = nb.replace(pairs=pair_table(nb.idx, max(pairs, 1)))
+    pairs = _table_size(search.capacity_multiplier * _pair_count(nb.idx) + int(extra_pairs), n * nb.idx.shape[1] // 2)
+    nb = nb.replace(pairs=pair_table(nb.idx, pairs))
     if walls is None or radius is None:
         return nb
     position = jnp.asarray(position)
     near = int(jnp.sum(_wall_gaps(position, radius, walls) < search.skin))
-    capacity = min(int(np.ceil(search.capacity_multiplier * near)) + int(extra_walls), n * walls.count)
-    return nb.replace(walls=wall_table(position, radius, walls, search.skin, max(capacity, 1)))
+    capacity = _table_size(search.capacity_multiplier * near + int(extra_walls), n * walls.count)
+    return nb.replace(walls=wall_table(position, radius, walls, search.skin, capacity))
 
 
 def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=None, radius=None) -> tuple[CellList, Array]:

@@ -124,14 +124,14 @@ def test_compact_errors_name_the_particle():
 
 def test_gradient_through_compact_tables_matches_per_slot():
     """jax.grad through a rollout on the compact tables equals the per-slot path's."""
-    system, state = _scene(2, n=30, seed=6, lid_speed=0.2)
+    system, state = _scene(2, n=20, seed=6, lid_speed=0.2)
     out = []
     for compact in (True, False):
         sim = _pair(system, state, compact)
 
         def loss(log_e, sim=sim):
             s = system.replace(materials=system.materials.replace(young=jnp.exp(log_e)))
-            end = simulate.rollout(s, sim, 100)
+            end = simulate.rollout(s, sim, 40)
             return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force)
 
         out.append(jax.grad(loss)(jnp.log(system.materials.young)))

@@ -448,8 +448,10 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
         state = State.create(pos, rad, materials, walls=box_walls([0.0] * dim, list(width) + [lid]))
         search = NeighbourSearch.for_particles(pos, rad, box=box)
         sim = init(system, state, search, check=i == 0)
-        if sim.neighbours.idx.shape[1] < capacity:  # one list width for every stage and seed: one compilation per N
-            sim = reallocate(sim, capacity - sim.neighbours.idx.shape[1])
+        # one list width for every stage and seed (one compilation per N), the pair and wall tables at their
+        # largest size (never full: no overflow re-runs)
+        sim = reallocate(sim, max(capacity - sim.neighbours.idx.shape[1], 0), extra_pairs=10 * capacity * state.count,
+                         extra_walls=10 * state.count * state.walls.count)
         w = sim.state.walls  # the lid moves down at lid_speed to h_i, in chunks of freeze_every steps (one compiled chunk)
         sim = sim.replace(state=sim.state.replace(walls=w.replace(velocity=w.velocity.at[top_wall, -1].set(-lid_speed))))
         chunks = int(np.ceil((lid - lid_heights[i]) / (lid_speed * dt * freeze_every)))
