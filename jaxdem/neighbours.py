@@ -330,9 +330,9 @@ def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int) -
     if slots_overflow(nbrs):
         extra_slots += max(4, nbrs.idx.shape[1] // 4)
     if isinstance(nbrs, CellList) and nbrs.pairs is not None and bool(nbrs.pairs.full):
-        extra_pairs += max(64, nbrs.pairs.capacity)
+        extra_pairs = max(extra_pairs, 64, nbrs.pairs.capacity)
     if isinstance(nbrs, CellList) and nbrs.walls is not None and bool(nbrs.walls.full):
-        extra_walls += max(64, nbrs.walls.capacity)
+        extra_walls = max(extra_walls, 64, nbrs.walls.capacity)
     return extra_slots, extra_pairs, extra_walls
 
 

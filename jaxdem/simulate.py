@@ -357,7 +357,7 @@ def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int |
 
     No overflow handling: allocate the neighbour list with enough capacity
     (``reallocate(sim, extra_slots, extra_pairs, extra_walls)``: a cell list's pair
-    and wall tables are sized for today's contacts with 25 % head-room, so a
+    and wall tables are sized for today's contacts with 25 % head-room (rounded up), so a
     rollout that compacts a loose state needs more) and check
     ``NEIGHBOUR_OVERFLOW`` in the returned ``error``.
     With ``checkpoint_every`` the scan runs in checkpointed blocks so that
@@ -470,8 +470,21 @@ def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_w
     """
     if sim.search is None:
         raise ValueError("this SimState has no NeighbourSearch; create it with jaxdem.init")
-    new = sim.search.allocate(sim.state.position, extra_capacity=extra_capacity, cell=sim.state.cell, extra_pairs=extra_pairs,
-                              walls=sim.state.walls, radius=sim.state.radius, extra_walls=extra_walls)
+    def allocate(slots, pairs, walls):
+        return sim.search.allocate(sim.state.position, extra_capacity=slots, cell=sim.state.cell, extra_pairs=pairs,
+                                   walls=sim.state.walls, radius=sim.state.radius, extra_walls=walls)
+
+    new = allocate(extra_capacity, extra_pairs, extra_walls)
+    # a reallocation never shrinks the list: its sizes then depend on the state and the request, not on what the
+    # runner asked for before (a resumed run reallocates exactly as the uninterrupted one did)
+    old = sim.neighbours
+    grow = [max(old.idx.shape[1] - new.idx.shape[1], 0), 0, 0]
+    for k, name in ((1, "pairs"), (2, "walls")):
+        a, b = getattr(old, name, None), getattr(new, name, None)
+        if a is not None and b is not None:
+            grow[k] = max(a.capacity - b.capacity, 0)
+    if any(grow):
+        new = allocate(extra_capacity + grow[0], extra_pairs + grow[1], extra_walls + grow[2])
     history = jax.jit(nl.remap_history)(sim.neighbours.idx, new.idx, sim.history)
     return sim.replace(neighbours=new, history=history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32),
                        error_particle=-jnp.ones((), jnp.int32))
