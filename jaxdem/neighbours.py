@@ -35,6 +35,7 @@ from __future__ import annotations
 
 import contextlib
 import dataclasses
+import functools
 from typing import Any
 
 import jax
@@ -302,11 +303,6 @@ def pairs_of(nbrs) -> PairTable | None:
     return getattr(nbrs, "pairs", None)
 
 
-def _pair_count(idx: Array) -> int:
-    n = idx.shape[0]
-    return int(jnp.sum((idx < n) & (idx > jnp.arange(n)[:, None])))
-
-
 def capacity_overflow(nbrs) -> bool:
     """Host-side: did the list overflow a *capacity* (more slots or pairs needed), rather than its grid becoming too fine?"""
     return slots_overflow(nbrs) or pairs_overflow(nbrs)
@@ -414,14 +410,38 @@ def _grid_for(extent: np.ndarray, reach: float, n: int) -> np.ndarray:
     return grid
 
 
-def _table_size(wanted: float, largest: int) -> int:
-    """A table capacity: ``wanted`` rounded up to the next eighth of ``largest`` (the most it can ever need), at most that.
+def _table_size(wanted: float, largest: int, scale: int | None = None) -> int:
+    """A table capacity: ``wanted`` rounded up to the next eighth of ``scale`` (default ``largest``, the most it
+    can ever need), at most ``largest``.
 
     Coarse sizes make reallocations land on shapes that are already compiled
     (a compaction that grows its tables several times compiles a few chunks, not one per reallocation).
     """
-    step = max(int(np.ceil(largest / 8)), 1)
+    step = max(int(np.ceil((largest if scale is None else scale) / 8)), 1)
     return max(min(int(np.ceil(wanted / step)) * step, largest), 1)
+
+
+# allocation runs on the host between chunks: jitted, so that it compiles a few programs per shape, not one per operation
+@jax.jit
+def _longest_row(nb: CellList, x: Array, shape: Array | None) -> Array:
+    _, in_range, _ = _candidates(nb, x, shape)
+    return jnp.max(jnp.sum(in_range, axis=1))
+
+
+@jax.jit
+def _pair_count(idx: Array) -> Array:
+    n = idx.shape[0]
+    return jnp.sum((idx < n) & (idx > jnp.arange(n)[:, None]))
+
+
+@functools.partial(jax.jit, static_argnums=3)
+def _near_wall_count(position: Array, radius: Array, walls, skin: float) -> Array:
+    return jnp.sum(_wall_gaps(position, radius, walls) < skin)
+
+
+_build_jit = jax.jit(_build)
+_pair_table_jit = jax.jit(pair_table, static_argnums=1)
+_wall_table_jit = jax.jit(wall_table, static_argnums=(3, 4))
 
 
 def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, cell, extra_pairs: int = 0, walls=None, radius=None,
@@ -454,20 +474,24 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     particle = np.pi * r_mean**2 if dim == 2 else 4.0 / 3.0 * np.pi * r_mean**3
     dense = 2.0 * _DENSEST[dim] * cell_volume / particle
     nb = nb.replace(cell_capacity=int(np.ceil(search.capacity_multiplier * max(occupancy, dense))))
-    _, in_range, _ = _candidates(nb, x, shape)
-    k = int(np.ceil(search.capacity_multiplier * int(jnp.max(jnp.sum(in_range, axis=1))))) + int(extra_capacity)
-    nb = _build(nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32)), x, shape)
+    k = int(np.ceil(search.capacity_multiplier * int(_longest_row(nb, x, shape)))) + int(extra_capacity)
+    nb = _build_jit(nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32)), x, shape)
     if not search.compact:
         return nb
-    # pair capacity: today's pairs with the same head-room, at most every slot pair (then it cannot overflow)
-    pairs = _table_size(search.capacity_multiplier * _pair_count(nb.idx) + int(extra_pairs), n * nb.idx.shape[1] // 2)
-    nb = nb.replace(pairs=pair_table(nb.idx, pairs))
+    # pair capacity: today's pairs with the same head-room, at least half of the slots' pairs (a packing that
+    # compacts fills its rows; a table sized for a loose state alone overflows and recompiles the run), at
+    # most all of them (then it cannot overflow)
+    slot_pairs = n * nb.idx.shape[1] // 2
+    wanted = max(search.capacity_multiplier * int(_pair_count(nb.idx)) + int(extra_pairs), slot_pairs / 2)
+    nb = nb.replace(pairs=_pair_table_jit(nb.idx, _table_size(wanted, slot_pairs)))
     if walls is None or radius is None:
         return nb
     position = jnp.asarray(position)
-    near = int(jnp.sum(_wall_gaps(position, radius, walls) < search.skin))
-    capacity = _table_size(search.capacity_multiplier * near + int(extra_walls), n * walls.count)
-    return nb.replace(walls=wall_table(position, radius, walls, search.skin, capacity))
+    near = int(_near_wall_count(position, radius, walls, search.skin))
+    # at least one pair per particle (walls that close in on a packing bring particles near; a small packing
+    # in a box has most of its particles by a wall), in steps of N / 8, at most every particle-wall pair
+    capacity = _table_size(max(search.capacity_multiplier * near + int(extra_walls), n), n * walls.count, scale=n)
+    return nb.replace(walls=_wall_table_jit(position, radius, walls, search.skin, capacity))
 
 
 def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=None, radius=None) -> tuple[CellList, Array]:
