@@ -94,9 +94,10 @@ class Clumps:
     def count(self) -> int:
         return self.position.shape[0]
 
-    def apart(self, j: Array) -> Array:
-        """(N, K) True where particle i and its neighbour j are not members of the same clump."""
-        bi, bj = self.body[:, None], self.body[j]
+    def apart(self, j: Array, i: Array | None = None) -> Array:
+        """True where particles i and j are not members of the same clump: (N, K) for a neighbour
+        list ``j`` (i its row), or per pair given ``i``."""
+        bi, bj = (self.body[:, None] if i is None else self.body[i]), self.body[j]
         return (bi < 0) | (bi != bj)
 
 

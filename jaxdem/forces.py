@@ -42,6 +42,7 @@ class Interactions(NamedTuple):
     bonds: Any = None  # updated jaxdem.bonds.BondState, or None without bonds
     pairs: "PairContacts | None" = None  # the same particle contacts once per listed pair (with a PairTable)
     listed_walls: "ListedWallContacts | None" = None  # the wall contacts once per listed pair (with a WallTable)
+    contact_force: Array | None = None  # (N, dim) the particle and wall contact forces alone
 
 
 class PairContacts(NamedTuple):
@@ -61,12 +62,16 @@ def branch_vectors(state: State, idx: Array) -> tuple[Array, Array, Array]:
     Also returns the gather index (padding slots point at particle 0).
     """
     j = jnp.where(idx < state.count, idx, 0)
-    dx = state.position[j] - state.position[:, None]
-    dv = state.velocity[:, None] - state.velocity[j]
-    if state.cell is not None:
-        dx = state.cell.minimum_image(dx)
-        dv = dv - state.cell.affine_velocity(dx)
+    dx, dv = _periodic_image(state, state.position[j] - state.position[:, None], state.velocity[:, None] - state.velocity[j])
     return dx, dv, j
+
+
+def _periodic_image(state: State, dx: Array, dv: Array) -> tuple[Array, Array]:
+    """In a periodic cell: the minimum image of the branch vectors ``dx`` and the affine velocity difference across it."""
+    if state.cell is None:
+        return dx, dv
+    dx = state.cell.minimum_image(dx)
+    return dx, dv - state.cell.affine_velocity(dx)
 
 
 def particle_pairs(system, state: State, idx: Array) -> tuple[Contact, PairMaterial]:
@@ -107,14 +112,14 @@ def listed_pairs(system, state: State, idx: Array, slot: Array) -> tuple[Contact
     Slots past the end (N K) are padding.
     """
     listed, i, j, _ = _pair_indices(idx, slot)
-    dx = state.position[j] - state.position[i]
-    dv = state.velocity[i] - state.velocity[j]
-    if state.cell is not None:
-        dx = state.cell.minimum_image(dx)
-        dv = dv - state.cell.affine_velocity(dx)
+    return _pairs_of(system, state, listed, i, j)
+
+
+def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[Contact, PairMaterial]:
+    """Contacts and effective materials of the pairs (i, j), (P,), seen from i (``listed``: real pairs)."""
+    dx, dv = _periodic_image(state, state.position[j] - state.position[i], state.velocity[i] - state.velocity[j])
     if state.clumps is not None:  # members of one rigid clump never interact
-        body = state.clumps.body
-        listed = listed & ((body[i] < 0) | (body[i] != body[j]))
+        listed = listed & state.clumps.apart(j, i)
     w = state.angular_velocity
     c = sphere_sphere(dx, dv, w[i], w[j], state.radius[i], state.radius[j], state.mass[i], state.mass[j], listed, system.model.needs_rotation)
     return c, system.materials.pair(state.material[i], state.material[j])
@@ -141,8 +146,8 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     of the (N, K) arrays).
     """
     n, k = idx.shape
-    c, mat = listed_pairs(system, state, idx, pairs.slot)
     listed, i, j, s = _pair_indices(idx, pairs.slot)
+    c, mat = _pairs_of(system, state, listed, i, j)
     out = system.model(c, mat, history.reshape((n * k,) + history.shape[2:])[s], dt)
     odd = lambda a: _spread(pairs, a, -a)
     even = lambda a: _spread(pairs, a, a)
@@ -260,6 +265,7 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         torque = torque + jnp.sum(wc.torque, axis=1)
         wall_force = -jnp.sum(wc.force, axis=0)
         wall_history = wc.history
+    contact_force = force
     if bonds is not None and system.bonds is not None:
         from .bonds import bond_forces
 
@@ -271,4 +277,4 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         force = force + system.applied_force
     if system.damping is not None:
         force, torque = system.damping(force, torque, state.velocity, state.angular_velocity, state.mass, state.inertia)
-    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls)
+    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls, contact_force)

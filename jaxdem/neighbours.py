@@ -317,7 +317,11 @@ def slots_overflow(nbrs) -> bool:
 
 def pairs_overflow(nbrs) -> bool:
     """Host-side: did the list's :class:`PairTable` or :class:`WallTable` overflow (more pairs than its capacity)?"""
-    return isinstance(nbrs, CellList) and any(t is not None and bool(t.full) for t in (nbrs.pairs, nbrs.walls))
+    return isinstance(nbrs, CellList) and (_full(nbrs.pairs) or _full(nbrs.walls))
+
+
+def _full(table) -> bool:
+    return table is not None and bool(table.full)
 
 
 def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int) -> tuple[int, int, int]:
@@ -325,9 +329,9 @@ def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int) -
     packing compacts) to reallocate with after ``nbrs`` overflowed."""
     if slots_overflow(nbrs):
         extra_slots += max(4, nbrs.idx.shape[1] // 4)
-    if isinstance(nbrs, CellList) and nbrs.pairs is not None and bool(nbrs.pairs.full):
+    if _full(pairs_of(nbrs)):
         extra_pairs = max(extra_pairs, 64, nbrs.pairs.capacity)
-    if isinstance(nbrs, CellList) and nbrs.walls is not None and bool(nbrs.walls.full):
+    if _full(walls_of(nbrs)):
         extra_walls = max(extra_walls, 64, nbrs.walls.capacity)
     return extra_slots, extra_pairs, extra_walls
 

@@ -273,7 +273,6 @@ def _account(system: System, ledger: Ledger, state: State, nbrs, inter: Interact
         v = particle_pairs(system, state, idx)[0].velocity
         nd, td, ts = works(inter.particle, v, -0.5)
     bw = jnp.zeros((), nd.dtype)
-    contact_force = jnp.sum(inter.particle.force, axis=1)
     if inter.wall is not None:
         walls = state.walls
         if inter.listed_walls is not None:
@@ -285,8 +284,7 @@ def _account(system: System, ledger: Ledger, state: State, nbrs, inter: Interact
             a, b, c = works(inter.wall, vw, -1.0)
             bw = bw + dt * jnp.sum(inter.wall.force * walls.velocity[None])
         nd, td, ts = nd + a, td + b, ts + c
-        contact_force = contact_force + jnp.sum(inter.wall.force, axis=1)
-    bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], contact_force * state.velocity, 0.0))
+    bw = bw - dt * jnp.sum(jnp.where(state.driven[:, None], inter.contact_force * state.velocity, 0.0))
     if system.applied_force is not None:
         bw = bw + dt * jnp.sum(jnp.where(state.driven[:, None], 0.0, system.applied_force * state.velocity))
     return Ledger(
