@@ -156,7 +156,7 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         system.model.validate()
         state.validate()
         system.materials.validate()
-        check_step(float(system.dt), system, state)
+        check_step(float(system.dt), system, state, bonds)
         check_resolution(state)
         count, worst = overlaps(state)
         if count:

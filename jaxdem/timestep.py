@@ -10,6 +10,29 @@ tangent stiffness dF/d(delta) = 2 E* sqrt(R* delta) at a reference overlap
 delta = 0.1 R* -- the largest overlap a meaningful DEM run reaches -- as the
 stiffness that sets the stable limit; the Rayleigh step and the contact
 duration are the usual references for choosing dt well below it.
+
+Besides the normal spring, :func:`stable_step` takes the smallest limit of the
+other springs a scene has (each an oscillator of its own, the stiffness on the
+mass or inertia it moves):
+
+* a linear tangential spring (:class:`LinearCoulomb` on a linear normal law)
+  while it sticks: it moves both centres and spins both spheres, so its mass is
+  m_t = 1 / (1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j) = m*/3.5 for two solid
+  spheres (m*/3 for disks; a wall: drop the j terms);
+* a rolling spring (:class:`RollingSpring`, :class:`Jiang`): k_r on
+  I* = I_i I_j / (I_i + I_j), with its damping ratio;
+* bonds (given the :class:`~jaxdem.bonds.BondState`): axial k_n A in parallel
+  with the contact law's normal stiffness on m*, shear k_s A on m_t, bending
+  k_n I_b and twisting k_s J on I* (parallel bonds; contact bonds: k_n, k_s), per bond.
+
+The Mindlin spring of a Hertz contact is not added: at equal overlap it gives
+0.59 of the normal limit (k_t / k_n = 2(1 - nu)/(2 - nu), on m*/3.5), but the
+normal limit is taken at delta = 0.1 R*, where k_n is 3.2x (dt 1.8x) what it is at
+the delta <= 0.01 R* of working contacts, so for one contact the reference
+overlap covers it. All of these limits are for one contact: in a packing a
+particle's z contacts act in parallel and its modes are stiffer (a compressed
+FCC lattice at 0.2 t_R grows a spin mode, docs/design.md), which is what the
+0.1-0.2 fractions of :func:`recommended_step` are for.
 """
 
 from __future__ import annotations
@@ -17,6 +40,8 @@ from __future__ import annotations
 import numpy as np
 
 from .contact.normal import Hertz, LinearSpringDashpot, Thornton
+from .contact.rolling import Jiang, RollingSpring
+from .contact.tangential import LinearCoulomb
 
 REFERENCE_OVERLAP = 0.1  # delta / R* at which the Hertz stiffness sets the stable limit
 
@@ -54,47 +79,116 @@ def hertz_max_force(mass, radius, young, speed):
 
 
 def _worst_pairs(system, state):
-    """Effective (m*, R*, E*, e) of the stiffest/lightest contact kinds in the scene."""
+    """Effective (m*, R*, E*, e, I*, m_t) of the stiffest/lightest contact kinds in the scene.
+
+    I* is the effective inertia of the two spins, m_t the mass a sticking tangential
+    spring moves (both centres and both spins; a wall is rigid and fixed).
+    """
     mats = system.materials
     m = np.asarray(state.mass)
     r = np.asarray(state.radius)
+    inertia = np.asarray(state.inertia)
     mat = np.asarray(state.material)
     kinds = []
     used = np.unique(mat)
+
+    def lightest(a):
+        sel = mat == a
+        return m[sel].min(), r[sel].min(), inertia[sel].min(), (r[sel] ** 2 / inertia[sel]).max()
+
     for a in used:
         for b in used:
             if len(m) < 2:
                 break  # a single particle has no particle-particle contacts
             pm = mats.pair(a, b)
-            m_a, m_b = m[mat == a].min(), m[mat == b].min()
-            r_a, r_b = r[mat == a].min(), r[mat == b].min()
-            kinds.append((m_a * m_b / (m_a + m_b), r_a * r_b / (r_a + r_b), float(pm.young), float(pm.restitution)))
+            (m_a, r_a, i_a, s_a), (m_b, r_b, i_b, s_b) = lightest(a), lightest(b)
+            kinds.append((m_a * m_b / (m_a + m_b), r_a * r_b / (r_a + r_b), float(pm.young), float(pm.restitution),
+                          i_a * i_b / (i_a + i_b), 1.0 / (1.0 / m_a + 1.0 / m_b + s_a + s_b)))
     if state.walls is not None:
         for w in np.unique(np.asarray(state.walls.material)):
             for a in used:
                 pm = mats.pair(a, w)
-                kinds.append((m[mat == a].min(), r[mat == a].min(), float(pm.young), float(pm.restitution)))
+                m_a, r_a, i_a, s_a = lightest(a)
+                kinds.append((m_a, r_a, float(pm.young), float(pm.restitution), i_a, 1.0 / (1.0 / m_a + s_a)))
     return kinds
 
 
-def stable_step(system, state) -> float:
-    """Largest stable dt for the scene's contact law (see module docstring)."""
-    normal = system.model.normal
+def _damping_ratio(e) -> float:
+    log_e = np.log(e)
+    return float(-log_e / np.sqrt(np.pi**2 + log_e**2))
+
+
+def _normal_stiffness(normal, young, r_eff) -> float:
+    if isinstance(normal, LinearSpringDashpot):
+        return float(np.max(np.asarray(normal.stiffness)))
+    if isinstance(normal, (Hertz, Thornton)):  # Thornton's stiffness never exceeds Hertz's at the same overlap
+        return float(2.0 * young * np.sqrt(r_eff * REFERENCE_OVERLAP * r_eff))
+    raise TypeError(f"no stable-step rule for {type(normal).__name__}")  # pragma: no cover - new laws must say how stiff they are
+
+
+def _rolling_stiffness_ratio(rolling):
+    """beta in k_r = beta k_n R*^2 of a rolling spring (None: no rolling spring), and its damping ratio."""
+    if isinstance(rolling, RollingSpring):
+        beta = 2.25 * np.asarray(rolling.friction) ** 2 if rolling.stiffness_ratio is None else np.asarray(rolling.stiffness_ratio)
+        return float(np.max(beta)), float(np.min(np.asarray(rolling.damping)))
+    if isinstance(rolling, Jiang):
+        return float(np.max(np.asarray(rolling.shape_factor) ** 2 / 3.0)), float(np.min(np.asarray(rolling.damping)))
+    return None, 0.0
+
+
+def stable_step(system, state, bonds=None) -> float:
+    """Largest stable dt for the scene's springs (normal, and tangential, rolling and bond springs; see module docstring).
+
+    ``bonds``: the :class:`~jaxdem.bonds.BondState` of a system with a bond law.
+    """
+    return min(_limits(system, state, bonds))[0]
+
+
+def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
+    """(critical step, the spring and rule that give it) for each spring of the scene."""
+    model = system.model
+    normal = type(model.normal).__name__
+    rule = "2 sqrt(m*/k_n)(sqrt(1+zeta^2)-zeta)" + (
+        f" with k_n = 2E* sqrt(R* delta) at delta = {REFERENCE_OVERLAP} R*" if normal in ("Hertz", "Thornton") else "")
     limits = []
-    for m_eff, r_eff, young, e in _worst_pairs(system, state):
-        log_e = np.log(e)
-        zeta = -log_e / np.sqrt(np.pi**2 + log_e**2)
-        if isinstance(normal, LinearSpringDashpot):
-            k = float(np.max(np.asarray(normal.stiffness)))
-        elif isinstance(normal, (Hertz, Thornton)):  # Thornton's stiffness never exceeds Hertz's at the same overlap
-            k = 2.0 * young * np.sqrt(r_eff * REFERENCE_OVERLAP * r_eff)
-        else:  # pragma: no cover - new laws must say how stiff they are
-            raise TypeError(f"no stable-step rule for {type(normal).__name__}")
-        limits.append(float(critical_step(m_eff, k, zeta)))
-    return min(limits)
+    beta, zeta_r = _rolling_stiffness_ratio(model.rolling)
+    linear_tangential = isinstance(model.tangential, LinearCoulomb) and isinstance(model.normal, LinearSpringDashpot)
+    k_contact = 0.0
+    for m_eff, r_eff, young, e, i_eff, m_t in _worst_pairs(system, state):
+        k = _normal_stiffness(model.normal, young, r_eff)
+        k_contact = max(k_contact, k)
+        limits.append((float(critical_step(m_eff, k, _damping_ratio(e))), f"{normal}: {rule}"))
+        if linear_tangential:
+            k_t = float(np.max(np.asarray(model.tangential.stiffness_ratio))) * k
+            limits.append((float(critical_step(m_t, k_t)), "LinearCoulomb: 2 sqrt(m_t/k_t), m_t = 1/(1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j)"))
+        if beta is not None:
+            limits.append((float(critical_step(i_eff, beta * k * r_eff**2, zeta_r)),
+                           f"{type(model.rolling).__name__}: 2 sqrt(I*/k_r), k_r = beta k_n R*^2"))
+    if bonds is not None and system.bonds is not None and bonds.count:
+        limits.append((_bond_step(system.bonds, bonds, state, k_contact),
+                       f"{type(system.bonds).__name__}: the stiffest bond spring (axial, shear, bending, twisting) on its mass or inertia"))
+    return limits
 
 
-def recommended_step(system, state, fraction: float = 0.2) -> float:
+def _bond_step(law, bonds, state, k_contact: float) -> float:
+    """The smallest critical step of the bonds' axial, shear, bending and twisting springs (one per bond)."""
+    pairs = np.asarray(bonds.pairs)
+    i, j = pairs[:, 0], pairs[:, 1]
+    m, r, inertia = np.asarray(state.mass), np.asarray(state.radius), np.asarray(state.inertia)
+    m_eff = m[i] * m[j] / (m[i] + m[j])
+    i_eff = inertia[i] * inertia[j] / (inertia[i] + inertia[j])
+    m_t = 1.0 / (1.0 / m[i] + 1.0 / m[j] + r[i] ** 2 / inertia[i] + r[j] ** 2 / inertia[j])
+    _, area, bending, polar = (np.asarray(a) for a in law.section(r[i], r[j], state.dim))
+    kn, ks = float(np.max(np.asarray(law.normal_stiffness))), float(np.max(np.asarray(law.shear_stiffness)))
+    steps = [critical_step(m_eff, kn * area + k_contact), critical_step(m_t, ks * area)]
+    if law.moments:
+        steps.append(critical_step(i_eff, kn * bending))
+        if state.dim == 3:
+            steps.append(critical_step(i_eff, ks * polar))
+    return float(min(np.min(s) for s in steps))
+
+
+def recommended_step(system, state, fraction: float = 0.2, bonds=None) -> float:
     """A dt for the scene: ``fraction`` of the Rayleigh step (Hertz) or of the critical step (linear).
 
     LIGGGHTS warns above 0.2 t_R; 0.1-0.2 is common practice. The accuracy
@@ -107,21 +201,17 @@ def recommended_step(system, state, fraction: float = 0.2) -> float:
         steps = [
             float(rayleigh_step(r[mat == a].min(), mats.density[a], mats.young[a], mats.poisson[a])) for a in np.unique(mat)
         ]
-        return fraction * min(min(steps), stable_step(system, state))
-    return fraction * stable_step(system, state)
+        return fraction * min(min(steps), stable_step(system, state, bonds))
+    return fraction * stable_step(system, state, bonds)
 
 
-def check_step(dt: float, system, state) -> None:
+def check_step(dt: float, system, state, bonds=None) -> None:
     """Refuse a dt at or above the stable limit, naming the limit."""
     if not np.isfinite(dt) or dt <= 0:
         raise ValueError(f"dt must be finite and > 0 s; got {dt!r}")
-    limit = stable_step(system, state)
+    limit, rule = min(_limits(system, state, bonds))
     if dt >= limit:
-        law = type(system.model.normal).__name__
-        rule = "2 sqrt(m*/k_n)(sqrt(1+zeta^2)-zeta)" + (
-            f" with k_n = 2E* sqrt(R* delta) at delta = {REFERENCE_OVERLAP} R*" if law in ("Hertz", "Thornton") else ""
-        )
         raise ValueError(
             f"dt = {dt:.4g} s is above the stable limit {limit:.4g} s of central-difference integration "
-            f"for this scene ({law}: {rule}); use dt <= {0.2 * limit:.4g} s, e.g. jaxdem.recommended_step(...)"
+            f"for this scene ({rule}); use dt <= {0.2 * limit:.4g} s, e.g. jaxdem.recommended_step(...)"
         )

@@ -45,8 +45,9 @@ def _chain(n, dim=3, law=None, load=None, driven_velocity=None, dt=2e-6, damping
 def test_axial_load_matches_EA_over_L(dim):
     n, p = 6, 1e-2
     area = A if dim == 3 else 2 * R  # unit thickness in 2D
-    kn = KN * A / area  # the same bond stiffness kbar_n A in both
-    system, sim = _chain(n, dim, law=jb.ParallelBond(kn, KS, STRONG, STRONG), load=np.eye(dim)[0] * p)
+    kn, ks = KN * A / area, KS * A / area  # the same bond stiffnesses kbar A in both (unscaled, the 2D shear spring
+    # would be 640x stiffer and dt above its critical step: jaxdem.stable_step refuses it)
+    system, sim = _chain(n, dim, law=jb.ParallelBond(kn, ks, STRONG, STRONG), load=np.eye(dim)[0] * p)
     sim, _ = jd.run(system, sim, 6000)
     stretch = float(sim.state.position[-1, 0]) - (n - 1) * D
     ea = kn * area * D  # E A of the equivalent beam, L = (n - 1) d

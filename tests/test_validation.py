@@ -93,6 +93,70 @@ def test_the_stable_limit_is_where_verlet_becomes_unstable():
     assert growth[0.95] < 5 and growth[1.05] > 100
 
 
+def _resting_sphere(model, k, spin=0.0, slip=0.0):
+    """A sphere on a floor at its equilibrium overlap (gravity), with a small spin or sliding speed."""
+    mats = _mats(friction=10.0, restitution=1.0)
+    r = 1e-3
+    state = jd.State.create([[0.0, 0.0, r]], r, mats, walls=jd.Planes.create([0, 0, 0], [0, 0, 1]))
+    m = float(state.mass[0])
+    state = state.replace(position=state.position.at[0, 2].set(r - m * 9.81 / k), velocity=state.velocity.at[0, 0].set(slip),
+                          angular_velocity=state.angular_velocity.at[0, 1].set(spin))
+    return jd.System(model, mats, jnp.asarray(1e-6), jnp.asarray([0, 0, -9.81])), state, m
+
+
+def _spin_growth(system, state, dt, scale):
+    """Largest |spin| over 400 steps (every step: an unstable mode alternates in sign), over ``scale``."""
+    system = system.replace(dt=jnp.asarray(dt))
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True), check=False)
+    _, traj = jd.run(system, sim, 400, record_every=1, record=("angular_velocity",))
+    return float(np.abs(traj["angular_velocity"][:, 0, 1]).max() / scale)
+
+
+@pytest.mark.parametrize("spring", ["tangential", "rolling"])
+def test_the_stable_limit_includes_the_tangential_and_rolling_springs(spring):
+    """A sticking linear tangential spring moves the centre and spins the sphere: omega^2 = k_t (1/m + R^2/I)
+    = 3.5 k_t / m; a rolling spring k_r = beta k_n R^2 rocks the spin alone: omega^2 = k_r / I. Both are
+    stiffer than the normal spring here, so they set stable_step, and Verlet turns unstable just above it."""
+    k = 1e3
+    normal = jd.LinearSpringDashpot(stiffness=jnp.asarray(k))
+    if spring == "tangential":
+        model, kick = jd.ContactModel(normal, jd.LinearCoulomb(stiffness_ratio=jnp.asarray(1.0))), dict(slip=1e-4)
+    else:
+        model, kick = jd.ContactModel(normal, None, jd.RollingSpring(friction=jnp.asarray(10.0), stiffness_ratio=jnp.asarray(4.0))), dict(spin=0.1)
+    system, state, m = _resting_sphere(model, k, **kick)
+    inertia = float(state.inertia[0])
+    expected = 2 * np.sqrt(m / (3.5 * k)) if spring == "tangential" else 2 * np.sqrt(inertia / (4.0 * k * 1e-3**2))
+    limit = jd.stable_step(system, state)
+    np.testing.assert_allclose(limit, expected, rtol=1e-12)
+    assert limit < 0.6 * float(jd.critical_step(m, k))  # below the normal spring's limit
+    assert _spin_growth(system, state, 0.95 * limit, 0.1) < 1.5
+    assert _spin_growth(system, state, 1.05 * limit, 0.1) > 5
+    with pytest.raises(ValueError, match=type(model.laws[-1]).__name__ + r": 2 sqrt"):
+        jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
+
+
+def test_the_stable_limit_includes_the_bond_springs():
+    """Two bonded spheres: the bond's axial spring, in parallel with the contact spring, on m*; its shear
+    spring (moving both centres and both spins) on m_t = m* / 3.5."""
+    from jaxdem import bonds as jb
+
+    k, kb = 1e3, 1e5
+    mats = _mats()
+    state = jd.State.create([[0.0, 0.0, 0.0], [2e-3, 0.0, 0.0]], 1e-3, mats)
+    law = jb.ContactBond(jnp.asarray(kb), jnp.asarray(0.1 * kb), jnp.asarray(1.0), jnp.asarray(1.0))
+    system = jd.System(jd.ContactModel(jd.LinearSpringDashpot(stiffness=jnp.asarray(k)), jd.LinearCoulomb()), mats, jnp.asarray(1e-6), bonds=law)
+    bonds = jb.BondState.create([[0, 1]], 3)
+    m_eff = float(state.mass[0]) / 2
+    limit = jd.stable_step(system, state, bonds)
+    np.testing.assert_allclose(limit, 2 * np.sqrt(m_eff / (kb + k)), rtol=1e-12)
+    assert limit < jd.stable_step(system.replace(bonds=None), state)
+    stiff_shear = system.replace(bonds=law.replace(shear_stiffness=jnp.asarray(kb)))
+    np.testing.assert_allclose(jd.stable_step(stiff_shear, state, bonds), 2 * np.sqrt(m_eff / (3.5 * kb)), rtol=1e-12)
+    with pytest.raises(ValueError, match=r"ContactBond: the stiffest bond spring"):
+        jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state, bonds=bonds)
+    jd.init(system.replace(dt=jnp.asarray(0.5 * limit)), state, bonds=bonds)
+
+
 def test_initial_overlaps_are_reported(caplog):
     mats = _mats()
     state = jd.State.create([[0, 0, 0], [1.9e-3, 0, 0], [10e-3, 0, 0]], 1e-3, mats)
