@@ -218,6 +218,27 @@ class ContactConfig(_Section):
         return self
 
 
+class BondsConfig(_Section):
+    """Bonds between the particles that touch at the start (O'Sullivan 2011 §3.8; Potyondy & Cundall 2004).
+
+    Every pair whose surfaces are closer than ``gap`` times the smaller radius
+    is bonded (:func:`jaxdem.bonds.bond_pairs`). ``law = "parallel"``: PFC's
+    parallel bond, a cement cylinder of radius R_b = radius_ratio min(R_i, R_j)
+    (stiffnesses per unit area [Pa/m], strengths as stresses [Pa]; it carries
+    moments); ``"contact"``: PFC's contact bond, a point bond (stiffnesses [N/m],
+    strengths as forces [N]). A bond that breaks stays broken; the contact law
+    keeps acting beside it.
+    """
+
+    law: Literal["parallel", "contact"] = "parallel"
+    normal_stiffness: Positive  # kbar_n [Pa/m] (parallel) or k_n [N/m] (contact)
+    shear_stiffness: Positive  # kbar_s [Pa/m] or k_s [N/m]
+    tensile_strength: Positive  # Pa (parallel) or N (contact)
+    shear_strength: Positive  # Pa (parallel) or N (contact)
+    radius_ratio: Positive = 1.0  # parallel: R_b / min(R_i, R_j)
+    gap: NonNegative = 0.0  # bond the pairs whose surfaces are closer than gap x the smaller radius
+
+
 class Plane(_Section):
     point: Vector
     normal: Vector
@@ -374,6 +395,23 @@ class RunConfig(_Section):
     output: OutputConfig = OutputConfig()
     stages: list[Stage] = []
     lab: LabConfig | None = None
+    bonds: BondsConfig | None = None
+
+    @model_validator(mode="after")
+    def _bonds(self):
+        if self.bonds is None:
+            return self
+        if self.lab is not None:
+            raise ValueError("bonds: not supported in lab tests yet (run the bonded specimen with [[stages]])")
+        if self.contact.tangential == "none" and self.contact.rolling == "none":
+            raise ValueError("bonds: need rotation (a bond carries shear and moments): set contact.tangential or contact.rolling")
+        if "energy" in self.record.fields:
+            if "fields" in self.record.model_fields_set:
+                raise ValueError("record.fields: 'energy' is not booked with bonds yet (the bond springs are not in the "
+                                 "energy ledger); list the fields without it")
+            # the default fields without 'energy' (a copy: the sections are frozen)
+            return self.model_copy(update={"record": self.record.model_copy(update={"fields": [f for f in self.record.fields if f != "energy"]})})
+        return self
 
     @model_validator(mode="after")
     def _stages_or_time(self):
@@ -409,7 +447,7 @@ _SECTIONS = [("(top level)", RunConfig), ("particles, kind = \"settle\"", Settle
              ("contact", ContactConfig), ("walls", WallsConfig), ("walls.planes (array of tables)", Plane), ("time", TimeConfig),
              ("record", RecordConfig), ("neighbours", NeighboursConfig), ("output", OutputConfig), ("stages (array of tables)", Stage),
              ("stages.walls (array of tables)", WallMotion),
-             ("lab", LabConfig), ("lab.stages (array of tables)", LabStage)]
+             ("lab", LabConfig), ("lab.stages (array of tables)", LabStage), ("bonds", BondsConfig)]
 
 
 def _type_name(t) -> str:
@@ -561,6 +599,7 @@ class Scene:
     search: Any
     stages: list[tuple[str, int, dict[int, np.ndarray]]]  # (name, steps, wall index -> velocity)
     record_every: int
+    bonds: Any = None  # jaxdem.bonds.BondState of the bonded pairs, or None
 
     @property
     def n_steps(self) -> int:
@@ -727,16 +766,17 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     record_energy = "energy" in cfg.record.fields if track_energy is None else track_energy
     if cfg.lab is not None:
         record_energy = False
+    law, bonds = _bonds(cfg.bonds, p, dim)
     system = System(model=model, materials=mats, dt=jnp.asarray(1.0), gravity=None if gravity is None else jnp.asarray(gravity),
-                    track_energy=record_energy, damping=None if cfg.lab is None else LocalDamping(jnp.asarray(cfg.lab.damping)))
+                    track_energy=record_energy, damping=None if cfg.lab is None else LocalDamping(jnp.asarray(cfg.lab.damping)), bonds=law)
     t = cfg.time
     if t.dt_fraction is not None:
-        dt = t.dt_fraction * stable_step(system, state)
+        dt = t.dt_fraction * stable_step(system, state, bonds)
     else:
         dt = 1.0e-5 if t.dt is None else t.dt
     system = dataclasses.replace(system, dt=jnp.asarray(dt))
     try:
-        check_step(float(dt), system, state)
+        check_step(float(dt), system, state, bonds)
     except ValueError as exc:
         raise ConfigError(f"time.{'dt_fraction' if t.dt_fraction is not None else 'dt'}: {exc}") from None
     state, system = _cast(state, dtype), _cast(system, dtype)
@@ -781,4 +821,27 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
         stages = [(name, -(-n // every) * every, motion) for name, n, motion in stages]
     search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
                                            capacity_multiplier=cfg.neighbours.capacity_multiplier, box=settle_box)
-    return Scene(cfg, system, state, search, stages, every)
+    return Scene(cfg, system, state, search, stages, every, bonds)
+
+
+def _bonds(b: BondsConfig | None, p: dict, dim: int):
+    """The bond law and the :class:`~jaxdem.bonds.BondState` of the pairs that touch (within the gap), or (None, None)."""
+    if b is None:
+        return None, None
+    import jax.numpy as jnp
+
+    from . import bonds as jb
+
+    pairs = jb.bond_pairs(np.asarray(p["position"]), np.asarray(p["radius"]), b.gap)
+    if len(pairs) == 0:
+        raise ConfigError(f"bonds.gap: no two particles are within {b.gap} x the smaller radius of each other; nothing to bond "
+                          "(raise the gap or start from a packing whose particles touch)")
+    stiff = dict(normal_stiffness=jnp.asarray(b.normal_stiffness), shear_stiffness=jnp.asarray(b.shear_stiffness),
+                 tensile_strength=jnp.asarray(b.tensile_strength), shear_strength=jnp.asarray(b.shear_strength))
+    if b.law == "parallel":
+        law = jb.ParallelBond(**stiff, radius_ratio=jnp.asarray(b.radius_ratio))
+    else:
+        if "radius_ratio" in b.model_fields_set:
+            raise ConfigError("bonds.radius_ratio: only for law = 'parallel' (a contact bond is a point)")
+        law = jb.ContactBond(**stiff)
+    return law, jb.BondState.create(pairs, dim)

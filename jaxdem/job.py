@@ -138,7 +138,7 @@ def run(cfg: config_mod.RunConfig, out: str | Path | None = None, progress: bool
     log.info("run '%s': N = %d, %d steps of dt = %g s, float%d -> %s", cfg.title, scene.state.count, scene.n_steps,
              float(scene.system.dt), cfg.precision, path)
     t0 = time.perf_counter()
-    sim = init(scene.system, scene.state, scene.search)
+    sim = init(scene.system, scene.state, scene.search, bonds=scene.bonds)
     with io.ResultsWriter(path, scene.state, attrs=_attrs(scene)) as writer:
         sim = _execute(scene, sim, writer, progress)
     log.info("finished in %.1f s wall time", time.perf_counter() - t0)
@@ -176,7 +176,7 @@ def resume(path: str | Path, extra_steps: int = 0, progress: bool = True) -> tup
         scene = config_mod.build(cfg)
         name, steps, motion = scene.stages[-1]
         scene.stages[-1] = (name, steps + int(attrs["extra_steps"]), motion)
-        template = init(scene.system, scene.state, scene.search, check=False)
+        template = init(scene.system, scene.state, scene.search, check=False, bonds=scene.bonds)
         sim = io.restore(template, arrays, static)
         log.info("resume %s at step %d (planned %d)", path, int(sim.step), scene.n_steps)
         sim = _execute(scene, sim, writer, progress)

@@ -1,6 +1,7 @@
 """Scene configs: the default scene, the shipped configs, and an error naming the key for each bad input."""
 
 import json
+import tomllib
 from pathlib import Path
 
 import jax
@@ -49,6 +50,33 @@ def test_impact_config_gives_the_requested_restitution(tmp_path):
     assert ds.attrs["title"] == "impact" and "git_revision" in ds.attrs
 
 
+def test_bonded_pair_config_oscillates_at_the_bond_stiffness_and_breaks_at_its_strength(tmp_path):
+    """configs/bonded_pair.toml end to end: two touching spheres pulled apart at v_rel stretch their parallel bond
+    (k = kbar_n pi R_b^2, on m*) by v_rel sqrt(m*/k) and are pulled back; with a tensile strength at half the bond
+    stress of that stretch the bond breaks at a stretch delta_b and they separate at v_rel sqrt(1 - (delta_b/delta_max)^2)."""
+    raw = tomllib.loads((CONFIGS / "bonded_pair.toml").read_text())
+    scene = config.build(config.validate(raw))
+    assert scene.bonds.count == 1 and type(scene.system.bonds).__name__ == "ParallelBond"
+    sim, path = job.run(config.validate(raw), out=tmp_path, progress=False)
+    x = io.open(path)["position"].values[:, :, 0]
+    m_eff = float(scene.state.mass[0]) / 2
+    k = 1e10 * np.pi * 1e-3**2
+    v_rel, r = 0.02, 1e-3
+    stretch = x[:, 1] - x[:, 0] - 2 * r
+    delta_max = v_rel * np.sqrt(m_eff / k)
+    np.testing.assert_allclose(stretch.max(), delta_max, rtol=2e-3)
+    assert stretch[-1] < 0.5 * delta_max and int(sim.bonds.broken) == 0  # pulled back, still bonded
+    sigma_max = k * delta_max / (np.pi * r**2)
+    raw["bonds"]["tensile_strength"] = 0.5 * sigma_max
+    sim, path = job.run(config.validate(raw), out=tmp_path / "weak", progress=False)
+    ds = io.open(path)
+    x, v = ds["position"].values[:, :, 0], ds["velocity"].values[:, :, 0]
+    stretch = x[:, 1] - x[:, 0] - 2 * r
+    assert int(sim.bonds.broken) == 1 and stretch[-1] > 3 * delta_max  # broken: they fly apart
+    released = v[-1, 1] - v[-1, 0]
+    np.testing.assert_allclose(released, v_rel * np.sqrt(1 - 0.5**2), rtol=0.03)  # the break lands within one step of 0.5 delta_max
+
+
 def test_box_compression_stages_move_the_top_wall(tmp_path):
     from jaxdem import vtk
 
@@ -71,6 +99,8 @@ def test_box_compression_stages_move_the_top_wall(tmp_path):
     assert (tmp_path / "vtk" / "settle" / "particles.pvd").exists()
 
 
+BONDS = {"normal_stiffness": 1e10, "shear_stiffness": 4e9, "tensile_strength": 1e6, "shear_strength": 1e6}
+PAIR = {"kind": "explicit", "position": [[0.0, 0.0, 0.0], [2e-3, 0.0, 0.0]], "radius": 1e-3}
 BAD = [
     ({"materials": {"younq": 1.0}}, r"materials\.younq: unknown key; allowed: young, poisson, density, friction, restitution"),
     ({"particles": {"kind": "lattice", "shape": [2, 2], "radius": 1e-3, "spacing": 3e-3, "seeds": 1}}, r"particles\.seeds: unknown key; allowed: kind, shape"),
@@ -96,6 +126,9 @@ BAD = [
     ({"particles": {"kind": "random", "count": 9, "size": {"kind": "gauss"}, "lower": [0.0] * 3, "upper": [1.0] * 3}},
      r"particles\.size\.kind: Input should be 'monodisperse', 'uniform', 'lognormal' or 'grading'; got 'gauss'"),
     ({"stages": [{"name": "a", "steps": 10}], "time": {"steps": 10}}, r"stages: with \[\[stages\]\]"),
+    ({"bonds": {"normal_stiffness": 1e10}}, r"bonds\.shear_stiffness: missing \(required\)"),
+    ({"bonds": BONDS, "contact": {"tangential": "none"}}, r"bonds: need rotation"),
+    ({"bonds": BONDS, "record": {"fields": ["position", "energy"]}}, r"record\.fields: 'energy' is not booked with bonds yet"),
 ]
 
 
@@ -179,6 +212,10 @@ BAD_SCENES = [
     ({"particles": {"kind": "random", "count": 5000, "size": {"kind": "monodisperse", "radius": 1e-3}, "lower": [0.0] * 3, "upper": [0.01] * 3}},
      r"particles: random_packing placed \d+ of 5000 particles"),
     ({"time": {"dt": 1e-3}}, r"time\.dt: dt = 0\.001 s is above the stable limit"),
+    ({"bonds": BONDS}, r"bonds\.gap: no two particles are within 0\.0 x the smaller radius"),  # the settle lattice: not touching
+    ({"particles": PAIR, "gravity": "none", "bonds": {**BONDS, "law": "contact", "radius_ratio": 0.5}}, r"bonds\.radius_ratio: only for law = 'parallel'"),
+    ({"particles": PAIR, "gravity": "none", "bonds": BONDS, "time": {"dt": 5e-5}},
+     r"time\.dt: dt = 5e-05 s is above the stable limit .* \(ParallelBond: the stiffest bond spring"),
 ]
 
 

@@ -14,11 +14,7 @@ from __future__ import annotations
 
 import numpy as np
 
-
-def solid_volume(radius, dim: int) -> float:
-    """Total particle volume (area of the disks in 2D) [m^dim]."""
-    r = np.asarray(radius, dtype=float)
-    return float(np.sum(4.0 / 3.0 * np.pi * r**3) if dim == 3 else np.sum(np.pi * r**2))
+from ..specimen.generate import solid_volume as solid_volume  # total particle volume (area in 2D) [m^dim]
 
 
 def random_gas(n: int, dim: int, radius: float, width: float = 0.2, fraction: float = 0.3, seed: int = 0, periodic: bool = True):

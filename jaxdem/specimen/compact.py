@@ -51,6 +51,7 @@ from ..forces import interactions
 from ..neighbours import NeighbourSearch
 from ..simulate import SimState, System, init, reallocate, run
 from ..state import State
+from .generate import solid_volume
 
 
 @dataclasses.dataclass
@@ -76,11 +77,10 @@ def _size_exponent(state) -> int:
     return 2 if disks else 3
 
 
-def solid_volume(state) -> float:
-    """Volume (spheres, also in a 2D plane) or area (2D disks) of the particles."""
-    from .generate import solid_volume as volume
-
-    return volume(state.radius, _size_exponent(state))
+def state_solid_volume(state) -> float:
+    """Volume (spheres, also in a 2D plane) or area (2D disks) of a State's particles
+    (:func:`jaxdem.specimen.generate.solid_volume` takes radii and a dimension)."""
+    return solid_volume(state.radius, _size_exponent(state))
 
 
 def _scaled(state, factor: float):
@@ -134,7 +134,7 @@ def _relax(system, sim, steps: int, freeze_every: int):
 
 def _report(system, sim, volume, lower, upper, factor) -> Compaction:
     ratio, worst, wall_force = _measures(system, sim)
-    porosity = 1.0 - solid_volume(sim.state) / volume
+    porosity = 1.0 - state_solid_volume(sim.state) / volume
     return Compaction(sim, porosity, float(ratio), _wall_stress(sim.state.walls, wall_force, lower, upper), float(worst), factor)
 
 
@@ -176,7 +176,7 @@ def expand_radii(system: System, state: State, lower, upper, porosity: float, st
     """
     lower, upper = _check_box(lower, upper, state)
     volume = float(np.prod(upper - lower))
-    current = 1.0 - solid_volume(state) / volume
+    current = 1.0 - state_solid_volume(state) / volume
     if not 0.0 < porosity < current:
         raise ValueError(f"porosity must be in (0, {current:.4f}) (the current porosity: expansion only densifies); got {porosity}")
     k = _size_exponent(state)
@@ -214,7 +214,7 @@ def expand_to_stress(system: System, state: State, lower, upper, stress: float, 
     if not 0 < growth < 0.1:
         raise ValueError(f"growth must be in (0, 0.1) (a relative radius increment per step); got {growth}")
     volume = float(np.prod(upper - lower))
-    solid = solid_volume(state) / volume
+    solid = state_solid_volume(state) / volume
     limit = (0.95 / solid) ** (1.0 / _size_exponent(state))  # a solid fraction of 0.95: beyond any packing
     sim = init(system, state, _search(state, limit, search, upper - lower), check=False)
     base = state
@@ -399,7 +399,6 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
     from ..simulate import System
     from ..state import State, box_walls
     from .generate import Box, random_packing
-    from .generate import solid_volume as sphere_volume
 
     width = np.atleast_1d(np.asarray(width, float))
     dim = width.size + 1
@@ -429,16 +428,16 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
         key, k_size, k_pos = jax.random.split(key, 3)
         if particles_per_layer is None:
             new = np.zeros(0)
-            while sphere_volume(new, dim) < need:  # draw sizes until the layer's solid volume (area) is reached
+            while solid_volume(new, dim) < need:  # draw sizes until the layer's solid volume (area) is reached
                 k_size, sub = jax.random.split(k_size)
                 new = np.concatenate([new, size.sample(sub, 64)])
-            cum = np.cumsum(np.array([sphere_volume(r, dim) for r in new]))
+            cum = np.cumsum(np.array([solid_volume(r, dim) for r in new]))
             count = int(np.searchsorted(cum, need)) + 1  # the first count reaching the layer's solid, or one fewer if nearer
             count -= int(count > 1 and need - cum[count - 2] < cum[count - 1] - need)
             new = new[:count]
         else:
             new = np.asarray(size.sample(k_size, particles_per_layer), float)
-        new = new * (need / sphere_volume(new, dim)) ** (1.0 / dim)  # one common factor: every layer holds the same solid exactly
+        new = new * (need / solid_volume(new, dim)) ** (1.0 / dim)  # one common factor: every layer holds the same solid exactly
         start = (pos[:, -1] + rad).max() if len(rad) else 0.0
         loose = need / (loose_fraction * area)
         region = Box(tuple([0.0] * (dim - 1) + [start]), tuple(list(width) + [start + loose]))
@@ -461,7 +460,7 @@ def layered_compaction(key, size, materials, model, width, height: float, layers
         sim = sim.replace(state=sim.state.replace(walls=w.replace(velocity=jnp.zeros_like(w.velocity), point=w.point.at[top_wall, -1].set(lid_heights[i]))))
         _, _, wall_force = _measures(system, sim)
         p_arrival = max(float(np.asarray(wall_force)[top_wall, -1]), 0.0) / area  # the particles push the lid up
-        rho = float(np.sum(np.asarray(sim.state.mass))) / sphere_volume(rad, dim)  # mass per solid volume (per solid area in 2D)
+        rho = float(np.sum(np.asarray(sim.state.mass))) / solid_volume(rad, dim)  # mass per solid volume (per solid area in 2D)
         d_mean = 2 * float(np.mean(rad))
         inertial[i] = lid_speed / lid_heights[i] * d_mean * np.sqrt(rho / p_arrival) if p_arrival > 0 else np.inf
         sim = _relax(system, sim, relax_steps, freeze_every)
@@ -542,12 +541,11 @@ def compact_periodic(system: System, state: State, stress: float, friction: floa
     lab = begin(system, init(system, state, search))
     lab, rec = consolidate(system, lab, stress, friction=friction, max_rate=strain_per_step / float(system.dt),
                            record_every=record_every, max_steps=max_steps, tolerance=tolerance)
-    from .generate import solid_volume as particle_volume
 
     final = lab.sim.state
     volume = abs(float(np.linalg.det(np.asarray(final.cell.shape))))  # area in 2D: porosity is the area fraction of voids
     return PeriodicCompaction(
-        lab=lab, stress=np.asarray(rec["stress"][-1]), porosity=1.0 - particle_volume(final.radius, final.dim) / volume,
+        lab=lab, stress=np.asarray(rec["stress"][-1]), porosity=1.0 - solid_volume(final.radius, final.dim) / volume,
         coordination=2.0 * float(rec["contacts"][-1]) / final.count, unbalanced_force_ratio=float(rec["unbalanced"][-1]),
         steps=len(rec["time"]) * record_every,
     )
