@@ -18,7 +18,8 @@ mass or inertia it moves):
 * a linear tangential spring (:class:`LinearCoulomb` on a linear normal law)
   while it sticks: it moves both centres and spins both spheres, so its mass is
   m_t = 1 / (1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j) = m*/3.5 for two solid
-  spheres (m*/3 for disks; a wall: drop the j terms);
+  spheres (m*/3 for disks; a wall: drop the j terms), its dashpot at
+  zeta sqrt(m*/m_t);
 * a rolling spring (:class:`RollingSpring`, :class:`Jiang`): k_r on
   I* = I_i I_j / (I_i + I_j), with its damping ratio;
 * bonds (given the :class:`~jaxdem.bonds.BondState`): axial k_n A in parallel
@@ -157,10 +158,14 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
     for m_eff, r_eff, young, e, i_eff, m_t in _worst_pairs(system, state):
         k = _normal_stiffness(model.normal, young, r_eff)
         k_contact = max(k_contact, k)
-        limits.append((float(critical_step(m_eff, k, _damping_ratio(e))), f"{normal}: {rule}"))
+        zeta = _damping_ratio(e)
+        limits.append((float(critical_step(m_eff, k, zeta)), f"{normal}: {rule}"))
         if linear_tangential:
             k_t = float(np.max(np.asarray(model.tangential.stiffness_ratio))) * k
-            limits.append((float(critical_step(m_t, k_t)), "LinearCoulomb: 2 sqrt(m_t/k_t), m_t = 1/(1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j)"))
+            # the dashpot gamma_t = 2 zeta sqrt(k_t m*) damps the mode of mass m_t at zeta sqrt(m*/m_t)
+            zeta_t = zeta * np.sqrt(m_eff / m_t) if model.tangential.damped else 0.0
+            limits.append((float(critical_step(m_t, k_t, zeta_t)),
+                           "LinearCoulomb: 2 sqrt(m_t/k_t)(sqrt(1+zeta_t^2)-zeta_t), m_t = 1/(1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j)"))
         if beta is not None:
             limits.append((float(critical_step(i_eff, beta * k * r_eff**2, zeta_r)),
                            f"{type(model.rolling).__name__}: 2 sqrt(I*/k_r), k_r = beta k_n R*^2"))
