@@ -147,3 +147,11 @@ def test_bad_bond_input_raises():
         jd.init(system, sim.state, bonds=jb.BondState.create([[0, 5]], 3))
     with pytest.raises(ValueError, match="two different particles"):
         jb.BondState.create([[1, 1]], 3)
+
+
+def test_lab_tests_refuse_bonds_until_the_stress_includes_them():
+    from jaxdem import lab
+
+    system, sim = _chain(3)
+    with pytest.raises(ValueError, match=r"System\.bonds: the lab's stress .* do not include bond forces yet"):
+        lab.control.start(system, sim)
