@@ -41,6 +41,7 @@ from __future__ import annotations
 import numpy as np
 
 from .contact.normal import Hertz, LinearSpringDashpot, Thornton
+from .contact.normal import damping_ratio as restitution_damping_ratio
 from .contact.rolling import Jiang, RollingSpring
 from .contact.tangential import LinearCoulomb
 
@@ -114,11 +115,6 @@ def _worst_pairs(system, state):
     return kinds
 
 
-def _damping_ratio(e) -> float:
-    log_e = np.log(e)
-    return float(-log_e / np.sqrt(np.pi**2 + log_e**2))
-
-
 def _normal_stiffness(normal, young, r_eff) -> float:
     if isinstance(normal, LinearSpringDashpot):
         return float(np.max(np.asarray(normal.stiffness)))
@@ -158,7 +154,7 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
     for m_eff, r_eff, young, e, i_eff, m_t in _worst_pairs(system, state):
         k = _normal_stiffness(model.normal, young, r_eff)
         k_contact = max(k_contact, k)
-        zeta = _damping_ratio(e)
+        zeta = float(restitution_damping_ratio(e))
         limits.append((float(critical_step(m_eff, k, zeta)), f"{normal}: {rule}"))
         if linear_tangential:
             k_t = float(np.max(np.asarray(model.tangential.stiffness_ratio))) * k
