@@ -25,6 +25,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from ._fusion import evaluated_once
 from .contact.geometry import Contact, cross, sphere_plane, sphere_sphere
 from .contact.model import ContactOutput
 from .materials import PairMaterial
@@ -148,12 +149,18 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     n, k = idx.shape
     listed, i, j, s = _pair_indices(idx, pairs.slot)
     c, mat = _pairs_of(system, state, listed, i, j)
-    out = system.model(c, mat, history.reshape((n * k,) + history.shape[2:])[s], dt)
+
+    def model(c, mat, history):
+        out = system.model(c, mat, history, dt)
+        if not system.model.needs_rotation:
+            return out, None
+        return out, (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
+
+    out, torque_j = evaluated_once(model, (c, mat, history.reshape((n * k,) + history.shape[2:])[s]), pairs.slot[0])
     odd = lambda a: _spread(pairs, a, -a)
     even = lambda a: _spread(pairs, a, a)
     ends = jnp.concatenate([i, j])
     if system.model.needs_rotation:
-        torque_j = (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
         sums = jax.ops.segment_sum(jnp.concatenate([jnp.concatenate([out.force, out.torque], 1), jnp.concatenate([-out.force, torque_j], 1)]),
                                    ends, n)
         force, torque = sums[:, :state.dim], sums[:, state.dim:]
@@ -224,8 +231,12 @@ def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
     listed = table.particle < n
     p = jnp.where(listed, table.particle, 0)
     c, mat = listed_wall_pairs(system, state, table)
-    out = system.model(c, mat, wall_history.reshape((n * w,) + wall_history.shape[2:])[p * w + table.wall], dt)
-    out = jax.tree.map(lambda a: jnp.where(listed.reshape(listed.shape + (1,) * (a.ndim - 1)), a, 0), out)
+
+    def model(c, mat, history):
+        out = system.model(c, mat, history, dt)
+        return jax.tree.map(lambda a: jnp.where(listed.reshape(listed.shape + (1,) * (a.ndim - 1)), a, 0), out)
+
+    out = evaluated_once(model, (c, mat, wall_history.reshape((n * w,) + wall_history.shape[2:])[p * w + table.wall]), table.wall[0])
 
     def spread(a):
         return jnp.concatenate([a, jnp.zeros((1,) + a.shape[1:], a.dtype)])[table.source]

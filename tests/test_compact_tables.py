@@ -150,3 +150,24 @@ def test_energy_ledger_on_compact_tables_matches_per_slot():
         want, got = float(getattr(b.ledger, name)), float(getattr(a.ledger, name))
         assert want != 0.0, name
         np.testing.assert_allclose(got, want, rtol=1e-9, err_msg=name)
+
+
+def test_evaluated_once_is_the_function_and_poisons_a_broken_invariant():
+    """The XLA:CPU fusion boundary returns fn's value (also under jvp and vmap) and NaN if its witness is negative."""
+    from jaxdem._fusion import evaluated_once
+
+    fn = lambda x, n: (jnp.sin(x) * n, n + 1)
+    x = jnp.linspace(0.0, 1.0, 7)
+    y, m = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(0)))(x)
+    np.testing.assert_array_equal(y, jnp.sin(x) * 2)
+    assert int(m) == 3
+    bad, m = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(-1)))(x)
+    assert np.all(np.isnan(bad)) and int(m) == 0  # caught by the runner's non-finite check, never zero forces
+    t = jax.jvp(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(0))[0], (x,), (jnp.ones_like(x),))[1]
+    np.testing.assert_allclose(t, 2 * jnp.cos(x), rtol=1e-15)
+    batched = jax.vmap(lambda x, w: evaluated_once(fn, (x, 2), w)[0])(jnp.stack([x, x]), jnp.asarray([0, 3]))
+    np.testing.assert_array_equal(batched, jnp.stack([jnp.sin(x) * 2] * 2))
+    g = jax.grad(lambda x: jnp.sum(evaluated_once(fn, (x, 2), jnp.asarray(0))[0]))(x)
+    np.testing.assert_allclose(g, 2 * jnp.cos(x), rtol=1e-15)
+    hlo = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(x.shape[0]) - x.astype(int)[0])).lower(x).compile().as_text()
+    assert "conditional(" in hlo  # the boundary that keeps fn's outputs materialised

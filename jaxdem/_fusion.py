@@ -1,0 +1,48 @@
+"""Keeping XLA:CPU from recomputing an expensive expression inside its consumers.
+
+XLA fuses a producer into each consumer that reads it, and a loop fusion
+evaluates the fused expression once per *output element*. When the contact
+law (a few hundred operations per pair) feeds a concatenation of six force
+and torque components, each pair's force is computed ~18 times over
+(docs/performance.md, "Per-kernel profile"). ``lax.optimization_barrier`` does
+not stop this on XLA:CPU (it is expanded before fusion), but a computation
+called by a ``conditional`` is compiled on its own: its outputs are buffers,
+written once, that the consumers read.
+
+:func:`evaluated_once` wraps a function in such a conditional. Its predicate
+is a value that is true by construction (an index that is never negative); the
+other branch returns NaN in every floating-point output, so that a broken
+invariant is caught by the runner's non-finite check instead of passing as
+zero forces. Under ``vmap`` with a batched predicate JAX turns the conditional
+into a ``select`` of both branches (the NaN branch costs a fill), which gives
+back the fused program: correct, without the gain.
+"""
+
+from __future__ import annotations
+
+from typing import Callable
+
+import jax
+import jax.numpy as jnp
+from jax import Array
+
+
+def _poison(shape: jax.ShapeDtypeStruct) -> Array:
+    if jnp.issubdtype(shape.dtype, jnp.inexact):
+        return jnp.full(shape.shape, jnp.nan, shape.dtype)
+    return jnp.zeros(shape.shape, shape.dtype)
+
+
+def evaluated_once(fn: Callable, args, nonnegative: Array):
+    """``fn(*args)`` as its own XLA computation, so that its outputs are materialised once.
+
+    Args:
+      fn: a pure function of the pytree ``args``.
+      args: a tuple of its arguments.
+      nonnegative: a scalar integer that is ``>= 0`` by construction (e.g. the
+        first entry of an index table); XLA cannot prove it, so it keeps the
+        conditional.
+    """
+    run = lambda a: fn(*a)
+    poison = lambda a: jax.tree.map(_poison, jax.eval_shape(run, a))
+    return jax.lax.cond(nonnegative >= 0, run, poison, args)
