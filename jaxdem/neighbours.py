@@ -509,17 +509,15 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
         du = x - nb.reference_position
         du = transform(cell.shape, du - jnp.round(du))
         strain = cell.shape @ inverse(nb.reference_shape) - jnp.eye(cell.dim, dtype=x.dtype)
-        drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du))) + jnp.sqrt(jnp.sum(strain * strain)) * nb.reach
+        moved = _moved_beyond(du, 0.5 * (nb.skin - jnp.sqrt(jnp.sum(strain * strain)) * nb.reach))
         shape = cell.shape
     else:
         x, shape = position, None
-        du = x - nb.reference_position
-        drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du)))
+        moved = _moved_beyond(x - nb.reference_position, 0.5 * nb.skin)
     table = nb.walls if walls is not None and radius is not None else None
     if table is not None:
-        moved = walls.point - table.reference_point
-        drift = jnp.maximum(drift, 2.0 * jnp.sqrt(jnp.max(dot(moved, moved))))
-    rebuild = _any_in_batch(drift > nb.skin)
+        moved = moved | _moved_beyond(walls.point - table.reference_point, 0.5 * nb.skin)
+    rebuild = _any_in_batch(moved)
 
     def rebuilt(args):
         old, h = args
@@ -529,6 +527,16 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
         return new, remap_history(old.idx, new.idx, h)
 
     return jax.lax.cond(rebuild, rebuilt, lambda args: args, (nb, history))
+
+
+def _moved_beyond(displacement: Array, limit) -> Array:
+    """Whether some row of ``displacement`` (M, dim) is longer than ``limit`` (always, for a negative limit).
+
+    The same test as ``2 max |u| > skin`` without the maximum: on XLA:CPU a float
+    max-reduction is handed to YNNPACK, which took ~0.3 ms per step on 8,192
+    particles against ~0.01 ms for this boolean reduction (docs/performance.md).
+    """
+    return jnp.any(dot(displacement, displacement) > limit * limit) | (limit < 0)
 
 
 NeighbourList = Any  # CellList, jax_md.partition.NeighborList, PeriodicList or AllPairs
@@ -689,9 +697,9 @@ def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, 
     du = s - inner.reference_position
     du = transform(cell.shape, du - jnp.round(du))
     strain = cell.shape @ inverse(nbrs.reference_shape) - jnp.eye(cell.dim)
-    drift = 2.0 * jnp.sqrt(jnp.max(dot(du, du))) + jnp.sqrt(jnp.sum(strain * strain)) * reach
+    moved = _moved_beyond(du, 0.5 * (skin - jnp.sqrt(jnp.sum(strain * strain)) * reach))
     # a reference half a cell away makes jax-md rebuild on this update
-    forced = inner.set(reference_position=jnp.where(drift > skin, jnp.mod(inner.reference_position + 0.5, 1.0), inner.reference_position))
+    forced = inner.set(reference_position=jnp.where(moved, jnp.mod(inner.reference_position + 0.5, 1.0), inner.reference_position))
     new_inner = forced.update(s, box=cell.shape)
     built = jnp.any(new_inner.reference_position != forced.reference_position)
     new = PeriodicList(new_inner, jnp.where(built, cell.shape, nbrs.reference_shape))
