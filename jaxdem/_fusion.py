@@ -13,9 +13,11 @@ written once, that the consumers read.
 is a value that is true by construction (an index that is never negative); the
 other branch returns NaN in every floating-point output, so that a broken
 invariant is caught by the runner's non-finite check instead of passing as
-zero forces. Under ``vmap`` with a batched predicate JAX turns the conditional
-into a ``select`` of both branches (the NaN branch costs a fill), which gives
-back the fused program: correct, without the gain.
+zero forces. Under ``vmap`` a batched predicate would turn the conditional
+into a ``select`` of both branches, which gives back the fused program
+(correct, without the gain); inside :func:`jaxdem.neighbours.shared_rebuild`
+(the context :func:`jaxdem.calibrate.sweep` traces in) the predicate is
+therefore reduced over the named batch axes, and the conditional stays one.
 """
 
 from __future__ import annotations
@@ -43,6 +45,11 @@ def evaluated_once(fn: Callable, args, nonnegative: Array):
         first entry of an index table); XLA cannot prove it, so it keeps the
         conditional.
     """
+    from . import neighbours  # the batch axes of shared_rebuild, read at trace time
+
     run = lambda a: fn(*a)
     poison = lambda a: jax.tree.map(_poison, jax.eval_shape(run, a))
-    return jax.lax.cond(nonnegative >= 0, run, poison, args)
+    holds = nonnegative >= 0
+    if neighbours._shared_rebuild_axes:  # one predicate for the whole batch: all members hold it
+        holds = jax.lax.pmin(holds.astype(jnp.int32), neighbours._shared_rebuild_axes) > 0
+    return jax.lax.cond(holds, run, poison, args)

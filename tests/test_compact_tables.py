@@ -171,3 +171,18 @@ def test_evaluated_once_is_the_function_and_poisons_a_broken_invariant():
     np.testing.assert_allclose(g, 2 * jnp.cos(x), rtol=1e-15)
     hlo = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(x.shape[0]) - x.astype(int)[0])).lower(x).compile().as_text()
     assert "conditional(" in hlo  # the boundary that keeps fn's outputs materialised
+
+
+def test_evaluated_once_stays_a_conditional_in_a_shared_rebuild_batch():
+    """Inside shared_rebuild (calibrate.sweep) a batched witness is reduced over the batch, so no select of both branches."""
+    from jaxdem._fusion import evaluated_once
+
+    fn = lambda x: jnp.sin(x) * 3
+    x = jnp.linspace(0.0, 1.0, 12).reshape(3, 4)
+    f = jax.vmap(lambda x, w: evaluated_once(fn, (x,), w), axis_name="b")
+    w = jnp.asarray([0, 1, 2])
+    with nl.shared_rebuild(("b",)):
+        g = jax.jit(f)
+        np.testing.assert_array_equal(g(x, w), jnp.sin(x) * 3)
+        assert "conditional(" in g.lower(x, w).compile().as_text()
+        assert np.all(np.isnan(g(x, jnp.asarray([0, -1, 2]))))  # one broken member poisons the batch: never silent
