@@ -29,6 +29,12 @@ import jax.numpy as jnp
 from jax import Array
 
 
+#: below this many elements in the largest argument the conditional is skipped: on a handful of contacts its
+#: fixed cost exceeds the recomputation it saves (one sphere on a plane, the Kharaz calibration: a 130-step
+#: rollout 0.20 ms fused against 0.26 ms through the conditional, 2026-12-17)
+SMALLEST = 256
+
+
 def _poison(shape: jax.ShapeDtypeStruct) -> Array:
     if jnp.issubdtype(shape.dtype, jnp.inexact):
         return jnp.full(shape.shape, jnp.nan, shape.dtype)
@@ -44,9 +50,13 @@ def evaluated_once(fn: Callable, args, nonnegative: Array):
       nonnegative: a scalar integer that is ``>= 0`` by construction (e.g. the
         first entry of an index table); XLA cannot prove it, so it keeps the
         conditional.
+
+    With fewer than :data:`SMALLEST` elements in every argument ``fn`` is simply called.
     """
     from . import neighbours  # the batch axes of shared_rebuild, read at trace time
 
+    if max((x.size for x in jax.tree.leaves(args) if hasattr(x, "size")), default=0) < SMALLEST:
+        return fn(*args)
     run = lambda a: fn(*a)
     poison = lambda a: jax.tree.map(_poison, jax.eval_shape(run, a))
     holds = nonnegative >= 0

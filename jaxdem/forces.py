@@ -191,13 +191,16 @@ def particle_contacts(system, state: State, idx: Array, history: Array, dt, pair
     if compact_pairs(system, state, pairs):
         return _pair_contacts(system, state, idx, pairs, history, dt)[0]
     c, mat = particle_pairs(system, state, idx)
-    return system.model(c, mat, history, dt)
+    if idx.size == 0:
+        return system.model(c, mat, history, dt)
+    return evaluated_once(lambda c, mat, h: system.model(c, mat, h, dt), (c, mat, history), idx[0, 0])
 
 
 def wall_contacts(system, state: State, wall_history: Array, dt) -> ContactOutput:
     """Contact model on every (particle, wall) pair; (N, W, ...) outputs."""
     c, mat = wall_pairs(system, state)
-    return system.model(c, mat, wall_history, dt)
+    # material indices are validated non-negative (State.create): the witness of the fusion boundary
+    return evaluated_once(lambda c, mat, h: system.model(c, mat, h, dt), (c, mat, wall_history), state.material[0])
 
 
 class ListedWallContacts(NamedTuple):

@@ -157,7 +157,7 @@ def test_evaluated_once_is_the_function_and_poisons_a_broken_invariant():
     from jaxdem._fusion import evaluated_once
 
     fn = lambda x, n: (jnp.sin(x) * n, n + 1)
-    x = jnp.linspace(0.0, 1.0, 7)
+    x = jnp.linspace(0.0, 1.0, 512)
     y, m = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(0)))(x)
     np.testing.assert_array_equal(y, jnp.sin(x) * 2)
     assert int(m) == 3
@@ -171,6 +171,8 @@ def test_evaluated_once_is_the_function_and_poisons_a_broken_invariant():
     np.testing.assert_allclose(g, 2 * jnp.cos(x), rtol=1e-15)
     hlo = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(x.shape[0]) - x.astype(int)[0])).lower(x).compile().as_text()
     assert "conditional(" in hlo  # the boundary that keeps fn's outputs materialised
+    small = jax.jit(lambda x: evaluated_once(fn, (x, 2), jnp.asarray(-1))[0])
+    np.testing.assert_array_equal(small(x[:7]), jnp.sin(x[:7]) * 2)  # below SMALLEST elements: fn called directly
 
 
 def test_evaluated_once_stays_a_conditional_in_a_shared_rebuild_batch():
@@ -178,7 +180,7 @@ def test_evaluated_once_stays_a_conditional_in_a_shared_rebuild_batch():
     from jaxdem._fusion import evaluated_once
 
     fn = lambda x: jnp.sin(x) * 3
-    x = jnp.linspace(0.0, 1.0, 12).reshape(3, 4)
+    x = jnp.linspace(0.0, 1.0, 3 * 512).reshape(3, 512)
     f = jax.vmap(lambda x, w: evaluated_once(fn, (x,), w), axis_name="b")
     w = jnp.asarray([0, 1, 2])
     with nl.shared_rebuild(("b",)):
