@@ -33,7 +33,7 @@ from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
 from .damping import validate as damping_validate
-from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, UNSTABLE_STEP, SimulationError
+from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, RUNAWAY_SPIN, UNSTABLE_STEP, SimulationError
 from .forces import Interactions, interactions, listed_pairs, listed_wall_pairs, particle_pairs, wall_pairs
 from .integrate import drift, half_kick
 from .materials import Materials
@@ -44,6 +44,11 @@ log = logging.getLogger("jaxdem")
 
 #: a contact whose overlap exceeds this fraction of the smaller radius raises an error
 MAX_OVERLAP_RATIO = 0.5
+#: a particle that turns more than this many radians in one step raises an error: its surface slips |omega| R dt
+#: per step, more than a contact patch of radius sqrt(R delta) ~ 0.1 R at delta / R ~ 1e-2, so the tangential
+#: history is not resolved (the float32 settle of 2026-12-12 spun particles at 1e4-1e5 rad/s, dt = 1e-5 s,
+#: unnoticed by the other checks; docs/performance.md)
+MAX_ROTATION_PER_STEP = 0.1
 
 
 @pytree_dataclass
@@ -300,7 +305,8 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     MAX_OVERLAP_RATIO of the smaller radius; a contact whose tangent normal
     stiffness k puts dt above its critical step, dt > 2 sqrt(m*/k) (book §2.4;
     m* with driven particles and walls as infinite masses; not checked for clump
-    members, whose body is heavier than the sphere).
+    members, whose body is heavier than the sphere); a spin that turns the
+    particle more than MAX_ROTATION_PER_STEP per step.
     """
     finite = jnp.all(jnp.isfinite(state.position), axis=-1) & jnp.all(jnp.isfinite(state.velocity), axis=-1)
     finite = finite & jnp.all(jnp.isfinite(state.angular_velocity.reshape(state.count, -1)), axis=-1)
@@ -339,12 +345,17 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
         if state.clumps is None:
             m_wall = 1.0 / jnp.maximum(inverse_mass, 1e-300)
             unstable = unstable | jnp.any(dt * dt * inter.wall.normal_stiffness > 4.0 * m_wall[:, None], axis=-1)
-    bad = ~finite | too_deep | unstable
+    spin = state.angular_velocity.reshape(state.count, -1)
+    spinning = jnp.zeros(state.count, bool)
+    if spin.shape[1]:  # written out: a reduction over a short last axis is slow on XLA:CPU
+        spinning = sum(spin[:, c] * spin[:, c] for c in range(spin.shape[1])) * (dt * dt) > MAX_ROTATION_PER_STEP**2
+    bad = ~finite | too_deep | unstable | spinning
     code = (
         jnp.where(nbrs.did_buffer_overflow, NEIGHBOUR_OVERFLOW, 0)
         | jnp.where(jnp.all(finite), 0, NON_FINITE)
         | jnp.where(jnp.any(too_deep) | deep_pairs, EXCESSIVE_OVERLAP, 0)
         | jnp.where(jnp.any(unstable) | unstable_pairs, UNSTABLE_STEP, 0)
+        | jnp.where(jnp.any(spinning), RUNAWAY_SPIN, 0)
     ).astype(jnp.int32)
     first = jnp.minimum(jnp.where(jnp.any(bad), jnp.argmax(bad), state.count), first_pair)
     return code, jnp.where(first < state.count, first, -1).astype(jnp.int32)

@@ -161,3 +161,18 @@ def test_nan_is_reported_with_its_particle():
     with pytest.raises(jd.SimulationError, match=r"stopped at step 1 \(particle 1\): NaN or inf") as err:
         jd.run(system, bad, 10)
     assert err.value.particle == 1
+
+
+def test_runaway_spin_is_reported_with_its_step_and_particle():
+    """A spin that turns a sphere more than 0.1 rad per step stops the run (the float32 settle defect went unnoticed)."""
+    system, sim, _ = impact(friction=0.5)
+    state = sim.state.replace(position=sim.state.position.at[1, 0].add(1e-2))  # apart: free spins, no contact
+    dt = float(system.dt)
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True))
+    slow = sim.replace(state=sim.state.replace(angular_velocity=sim.state.angular_velocity.at[1, 2].set(0.09 / dt)))
+    out, _ = jd.run(system, slow, 10)  # 0.09 rad per step: resolved
+    np.testing.assert_allclose(np.asarray(out.state.angular_velocity[1, 2]), 0.09 / dt, rtol=1e-12)
+    fast = sim.replace(state=sim.state.replace(angular_velocity=sim.state.angular_velocity.at[1, 2].set(0.11 / dt)))
+    with pytest.raises(jd.SimulationError, match=r"stopped at step 1 \(particle 1\): a particle turned more than 0.1 rad") as err:
+        jd.run(system, fast, 10)
+    assert err.value.code & jd.errors.RUNAWAY_SPIN
