@@ -15,6 +15,10 @@ centre) for j's slot -- are gathered into the same (N, K) layout, so every
 consumer (row sums, error checks, energy ledger, stress) is unchanged. On a
 settling 1,024-sphere pack that evaluates the kernel on ~2,700 pairs instead
 of 16,384 slots (docs/performance.md).
+
+Every contact model evaluation goes through :func:`jaxdem._fusion.evaluated_once`,
+its own XLA computation: fused into its consumers, XLA:CPU recomputed each
+pair's force once per output component (~18 times; docs/design.md).
 """
 
 from __future__ import annotations
