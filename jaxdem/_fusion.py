@@ -59,7 +59,5 @@ def evaluated_once(fn: Callable, args, nonnegative: Array):
         return fn(*args)
     run = lambda a: fn(*a)
     poison = lambda a: jax.tree.map(_poison, jax.eval_shape(run, a))
-    holds = nonnegative >= 0
-    if neighbours._shared_rebuild_axes:  # one predicate for the whole batch: all members hold it
-        holds = jax.lax.pmin(holds.astype(jnp.int32), neighbours._shared_rebuild_axes) > 0
+    holds = ~neighbours._any_in_batch(nonnegative < 0)  # inside shared_rebuild: one predicate for the whole batch
     return jax.lax.cond(holds, run, poison, args)

@@ -123,7 +123,9 @@ def shared_rebuild(axis_names: tuple[str, ...]):
     rebuild on *every* step. Inside ``jax.vmap(..., axis_name=name)`` traced in
     this context, the predicate is reduced over the named axes (``lax.pmax``),
     so the batch rebuilds together, only when one of its members needs it, and
-    the cond stays a branch. :func:`jaxdem.calibrate.sweep` uses it.
+    the cond stays a branch. The same reduction keeps the contact model's
+    conditional (:func:`jaxdem._fusion.evaluated_once`) a branch.
+    :func:`jaxdem.calibrate.sweep` uses it.
     """
     global _shared_rebuild_axes
     previous, _shared_rebuild_axes = _shared_rebuild_axes, tuple(axis_names)
