@@ -25,6 +25,7 @@ from __future__ import annotations
 import jax
 import jax.numpy as jnp
 
+from . import neighbours as nl
 from .clump import kinetic_energy as clump_kinetic_energy
 from .forces import particle_pairs, wall_pairs
 
@@ -33,7 +34,8 @@ from .forces import particle_pairs, wall_pairs
 def energies(system, sim) -> dict:
     """Energy terms [J] of a :class:`~jaxdem.simulate.SimState` (scalars)."""
     state = sim.state
-    un, ut = system.model.stored_energy(*particle_pairs(system, state, sim.neighbours.idx), sim.history)
+    history = nl.slot_history(nl.pairs_of(sim.neighbours), sim.history)  # per slot, whichever layout the run stores
+    un, ut = system.model.stored_energy(*particle_pairs(system, state, sim.neighbours.idx), history)
     un, ut = 0.5 * jnp.sum(un), 0.5 * jnp.sum(ut)  # each pair is in two rows
     if state.walls is not None:
         wn, wt = system.model.stored_energy(*wall_pairs(system, state), sim.wall_history)

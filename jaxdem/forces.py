@@ -12,7 +12,9 @@ With the compact pair table of a cell list (:class:`~jaxdem.neighbours.PairTable
 the model runs on each listed pair once, and its outputs -- seen from i for
 i's slot, from j (force, history and dashpots reversed, the torque about j's
 centre) for j's slot -- are gathered into the same (N, K) layout, so every
-consumer (row sums, error checks, energy ledger, stress) is unchanged. On a
+consumer (row sums, error checks, energy ledger, stress) is unchanged. The
+tangential history is then stored per pair, (P, H) (:mod:`jaxdem.neighbours`):
+the step reads and writes it without a gather. On a
 settling 1,024-sphere pack that evaluates the kernel on ~2,700 pairs instead
 of 16,384 slots (docs/performance.md).
 
@@ -29,6 +31,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from . import neighbours as nl
 from ._fusion import evaluated_once
 from .contact.geometry import Contact, cross, sphere_plane, sphere_sphere
 from .contact.model import ContactOutput
@@ -39,7 +42,7 @@ from .state import State
 class Interactions(NamedTuple):
     force: Array  # (N, dim) contact + body forces on each particle
     torque: Array  # (N, rot) or (N, 0) without friction
-    history: Array  # (N, K, dim) updated tangential history of particle contacts
+    history: Array  # updated tangential history of particle contacts, in the layout it came in: (P, H) per listed pair or (N, K, H)
     wall_history: Array | None  # (N, W, dim)
     particle: ContactOutput  # per slot, (N, K, ...)
     wall: ContactOutput | None  # per particle-wall pair, (N, W, ...)
@@ -145,13 +148,16 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     a_j n x F (for the core normal x tangential laws; other models take the
     per-slot path).
 
+    ``history`` is per pair, (P, H), in the table's order.
+
     Returns the per-slot outputs (gathered from the pairs; XLA drops the ones no
     consumer reads), the per-pair outputs, and the sums over contacts of force
     and torque on each particle (one segment sum, cheaper on CPU than row sums
     of the (N, K) arrays).
     """
+    _check_layout(history, True)
     n, k = idx.shape
-    listed, i, j, s = _pair_indices(idx, pairs.slot)
+    listed, i, j, _ = _pair_indices(idx, pairs.slot)
     c, mat = _pairs_of(system, state, listed, i, j)
 
     def model(c, mat, history):
@@ -160,7 +166,7 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
             return out, None
         return out, (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
 
-    out, torque_j = evaluated_once(model, (c, mat, history.reshape((n * k,) + history.shape[2:])[s]), pairs.slot[0])
+    out, torque_j = evaluated_once(model, (c, mat, history), pairs.slot[0])
     odd = lambda a: _spread(pairs, a, -a)
     even = lambda a: _spread(pairs, a, a)
     ends = jnp.concatenate([i, j])
@@ -182,8 +188,20 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
 
 
 def compact_pairs(system, state: State, pairs) -> bool:
-    """Whether the contacts are evaluated once per pair: a :class:`~jaxdem.neighbours.PairTable` and a core model."""
+    """Whether the contacts are evaluated once per pair: a :class:`~jaxdem.neighbours.PairTable` and a core model.
+
+    The contact history is then stored per pair, (P, H), otherwise per slot, (N, K, H).
+    """
     return pairs is not None and system.model.is_core(state.dim)
+
+
+def _check_layout(history: Array, compact: bool) -> None:
+    """Trace-time check that ``history`` has the layout of the path that reads it."""
+    if nl.per_pair(history) != compact:
+        want, got = ("(P, H) per listed pair", "(N, K, H) per slot") if compact else ("(N, K, H) per slot", "(P, H) per listed pair")
+        raise ValueError(f"history must be {want} for this neighbour list and model; got shape {history.shape} ({got}). "
+                         "Pass the list's pair table (neighbours.pairs_of(sim.neighbours)) with a SimState's history, "
+                         "or convert it with neighbours.slot_history")
 
 
 def particle_contacts(system, state: State, idx: Array, history: Array, dt, pairs=None) -> ContactOutput:
@@ -194,6 +212,7 @@ def particle_contacts(system, state: State, idx: Array, history: Array, dt, pair
     """
     if compact_pairs(system, state, pairs):
         return _pair_contacts(system, state, idx, pairs, history, dt)[0]
+    _check_layout(history, False)
     c, mat = particle_pairs(system, state, idx)
     if idx.size == 0:
         return system.model(c, mat, history, dt)
@@ -268,10 +287,12 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
     per_pair = None
     if compact_pairs(system, state, pairs):
         pc, per_pair, force, torque = _pair_contacts(system, state, idx, pairs, history, dt)
+        history = per_pair.output.history
     else:
         pc = particle_contacts(system, state, idx, history, dt)
         force = jnp.sum(pc.force, axis=1)
         torque = jnp.sum(pc.torque, axis=1)
+        history = pc.history
     wc, wall_force, listed_walls = None, None, None
     if state.walls is not None and walls is not None:
         wc, listed_walls, f_w, t_w, wall_force = _listed_wall_contacts(system, state, walls, wall_history, dt)
@@ -295,4 +316,4 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         force = force + system.applied_force
     if system.damping is not None:
         force, torque = system.damping(force, torque, state.velocity, state.angular_velocity, state.mass, state.inertia)
-    return Interactions(force, torque, pc.history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls, contact_force)
+    return Interactions(force, torque, history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls, contact_force)

@@ -5,7 +5,12 @@ indices of the particles within ``reach = 2 R_max + skin`` of i when the list
 was last built, padded with N. It is a *full* list -- each pair appears in both
 rows -- so per-particle sums need no scatter, and the tangential history of
 contact (i, j) is stored in i's slot for j (shape (N, K, dim)), as LIGGGHTS
-stores it per neighbour.
+stores it per neighbour. When the contacts are evaluated once per pair (a
+:class:`PairTable` and a core model, :func:`jaxdem.forces.compact_pairs`) the
+history is stored once per listed pair instead, in the table's order (shape
+(P, dim)): a step then reads and writes it in place, and only a rebuild moves
+it (:func:`carry_history`). The two layouts are told apart by their rank;
+:func:`slot_history` gives the per-slot view of either.
 
 Builders (``NeighbourSearch.backend``):
 
@@ -24,7 +29,7 @@ Builders (``NeighbourSearch.backend``):
 The list is rebuilt inside ``jit`` when a particle may have moved into range
 (2 max|u| > skin, u the displacement since the last build; in a periodic cell
 plus the cell's own deformation, see :func:`update_periodic`); after every
-rebuild :func:`remap_history` carries each contact's history into its new slot.
+rebuild :func:`carry_history` carries each contact's history into its new slot or pair.
 Capacity overflow is a flag (``did_buffer_overflow``): the runner
 (:mod:`jaxdem.simulate`) reallocates a larger list on the host and re-runs the
 chunk. Under ``vmap`` the batch can share one rebuild decision
@@ -526,7 +531,7 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
         new = _build(old, x, shape)
         if table is not None:
             new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
-        return new, remap_history(old.idx, new.idx, h)
+        return new, carry_history(old, new, h)
 
     return jax.lax.cond(rebuild, rebuilt, lambda args: args, (nb, history))
 
@@ -678,6 +683,45 @@ def remap_history(old_idx: Array, new_idx: Array, history: Array) -> Array:
     moved = jax.vmap(lambda h, s: h[s])(history, slot)
     found = found.reshape(found.shape + (1,) * (history.ndim - 2))
     return jnp.where(found, moved, 0.0)
+
+
+def per_pair(history: Array) -> bool:
+    """Whether ``history`` is stored once per listed pair, (P, H), rather than per slot, (N, K, H) (static: its rank)."""
+    return history.ndim == 2
+
+
+def slot_history(pairs: "PairTable | None", history: Array) -> Array:
+    """The per-slot view (N, K, H) of a contact history in either layout.
+
+    A per-pair history (P, H) is spread to both slots of each pair: i's slot
+    for j holds it as seen from i, j's slot for i reversed (the core models'
+    history is the tangential spring displacement, odd under the exchange of
+    i and j), empty slots zero. A per-slot history is returned as it is.
+    """
+    if not per_pair(history):
+        return history
+    pad = jnp.zeros((1,) + history.shape[1:], history.dtype)
+    return jnp.concatenate([history, -history, pad])[pairs.source]
+
+
+def pair_history(pairs: "PairTable", history: Array) -> Array:
+    """The per-pair layout (P, H) of a per-slot history (N, K, H): each pair's primary slot (padding rows zero)."""
+    n, k = pairs.source.shape
+    listed = pairs.slot < n * k
+    flat = history.reshape((n * k,) + history.shape[2:])
+    return jnp.where(listed[:, None], flat[jnp.where(listed, pairs.slot, 0)], 0.0)
+
+
+def carry_history(old, new, history: Array) -> Array:
+    """Carry ``history`` (either layout) from list ``old`` to the rebuilt or reallocated list ``new``.
+
+    Per slot: :func:`remap_history`. Per pair: spread to ``old``'s slots,
+    remapped row by row, then read at ``new``'s primary slots, so each
+    contact keeps its history exactly (a pair no longer listed loses it).
+    """
+    if not per_pair(history):
+        return remap_history(old.idx, new.idx, history)
+    return pair_history(new.pairs, remap_history(old.idx, new.idx, slot_history(old.pairs, history)))
 
 
 def update_periodic(nbrs: NeighbourList, position: Array, history: Array, cell, reach: float, skin: float, walls=None, radius=None):

@@ -34,7 +34,7 @@ from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
 from .damping import validate as damping_validate
 from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, RUNAWAY_SPIN, UNSTABLE_STEP, SimulationError
-from .forces import Interactions, interactions, listed_pairs, listed_wall_pairs, particle_pairs, wall_pairs
+from .forces import Interactions, compact_pairs, interactions, listed_pairs, listed_wall_pairs, particle_pairs, wall_pairs
 from .integrate import drift, half_kick
 from .materials import Materials
 from .state import State, overlaps
@@ -115,7 +115,8 @@ class SimState:
 
     state: State
     neighbours: Any  # jax_md.partition.NeighborList or neighbours.AllPairs
-    history: Array  # (N, K, H) contact history per neighbour slot (H = model.history_width(dim), dim for Hertz-Mindlin)
+    history: Array  # contact history (H = model.history_width(dim), dim for Hertz-Mindlin): (P, H) per listed pair when the
+    # contacts are evaluated once per pair (forces.compact_pairs), else (N, K, H) per neighbour slot; slot_history(sim) views it per slot
     wall_history: Array | None  # (N, W, H)
     wall_force: Array | None  # (W, dim) force of the particles on each wall
     time: Array
@@ -173,7 +174,9 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     nbrs = search.allocate(state.position, cell=state.cell, walls=state.walls, radius=state.radius)
     dim = state.dim
     width = system.model.history_width(dim)  # dim for Hertz/linear x Mindlin/Coulomb (contact.model)
-    history = jnp.zeros(nbrs.idx.shape + (width,), state.position.dtype)
+    pairs = nl.pairs_of(nbrs)
+    rows = (pairs.capacity,) if compact_pairs(system, state, pairs) else nbrs.idx.shape  # the layout: see SimState.history
+    history = jnp.zeros(rows + (width,), state.position.dtype)
     wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, width), state.position.dtype)
     sim = SimState(
         state, nbrs, history, wall_history, None, jnp.zeros((), state.position.dtype), jnp.zeros((), jnp.int32),
@@ -181,6 +184,14 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         -jnp.ones((), jnp.int32), search, bonds,
     )
     return _refresh(system, sim)
+
+
+def slot_history(sim: SimState) -> Array:
+    """The contact history of ``sim`` per neighbour slot, (N, K, H), whichever layout it is stored in (``SimState.history``).
+
+    Slot (i, k) holds contact (i, idx[i, k]) seen from i; empty slots are zero.
+    """
+    return nl.slot_history(nl.pairs_of(sim.neighbours), sim.history)
 
 
 #: the largest float spacing of the coordinates, relative to the smallest radius, that ``init`` accepts
@@ -215,7 +226,7 @@ def check_resolution(state: State) -> None:
 @jax.jit
 def _refresh(system: System, sim: SimState) -> SimState:
     """Recompute forces at the current state without advancing the history."""
-    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, sim.bonds)
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, sim.bonds, nl.pairs_of(sim.neighbours))
     state = sim.state.replace(force=inter.force, torque=_torque(system, sim.state, inter))
     return sim.replace(state=state, wall_force=inter.wall_force)
 
@@ -389,7 +400,7 @@ def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int |
 
 
 def _contacts(system, sim) -> dict:
-    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0)
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, pairs=nl.pairs_of(sim.neighbours))
     pc = inter.particle
     out = {"contact_index": sim.neighbours.idx, "contact_overlap": pc.overlap, "contact_normal_force": pc.normal_force, "contact_force": pc.force}
     if inter.wall is not None:
@@ -494,7 +505,7 @@ def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_w
             grow[k] = max(a.capacity - b.capacity, 0)
     if any(grow):
         new = allocate(extra_capacity + grow[0], extra_pairs + grow[1], extra_walls + grow[2])
-    history = jax.jit(nl.remap_history)(sim.neighbours.idx, new.idx, sim.history)
+    history = jax.jit(nl.carry_history)(sim.neighbours, new, sim.history)
     return sim.replace(neighbours=new, history=history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32),
                        error_particle=-jnp.ones((), jnp.int32))
 

@@ -50,7 +50,8 @@ def test_compact_run_equals_per_slot_run(dim):
     np.testing.assert_allclose(a.state.position, b.state.position, rtol=0, atol=1e-13)
     np.testing.assert_allclose(a.state.force, b.state.force, rtol=0, atol=1e-9 * scale)
     np.testing.assert_allclose(a.state.torque, b.state.torque, rtol=0, atol=1e-9 * float(np.abs(b.state.torque).max()))
-    np.testing.assert_allclose(a.history, b.history, rtol=0, atol=1e-9 * float(np.abs(b.history).max()))
+    assert a.history.shape == (a.neighbours.pairs.capacity, dim) and b.history.shape == b.neighbours.idx.shape + (dim,)  # per pair / per slot
+    np.testing.assert_allclose(jd.slot_history(a), b.history, rtol=0, atol=1e-9 * float(np.abs(b.history).max()))
     np.testing.assert_allclose(a.wall_history, b.wall_history, rtol=0, atol=1e-9 * float(np.abs(b.wall_history).max()))
     np.testing.assert_allclose(a.wall_force, b.wall_force, rtol=0, atol=1e-9 * scale)
     assert float(np.abs(b.wall_history).max()) > 0 and float(np.abs(b.history).max()) > 0  # contacts with history were compared
@@ -68,7 +69,7 @@ def test_per_slot_outputs_are_the_mirrored_pairs():
     assert np.all(i < j) and len(set(zip(i, j))) == len(i)  # each pair once, from its lower index
     assert len(i) == int(np.sum(np.asarray(sim.neighbours.idx) < state.count)) // 2
     compact = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, system.dt, pairs)
-    per_slot = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, system.dt)
+    per_slot = forces.particle_contacts(system, sim.state, sim.neighbours.idx, jd.slot_history(sim), system.dt)
     assert int(np.sum(np.asarray(per_slot.overlap) > 0)) > 10  # contacts, not only listed pairs
     for name in per_slot._fields:
         want, got = getattr(per_slot, name), getattr(compact, name)
@@ -76,6 +77,22 @@ def test_per_slot_outputs_are_the_mirrored_pairs():
             continue
         scale = max(float(np.abs(want).max()), 1e-300)
         np.testing.assert_allclose(got, want, rtol=0, atol=1e-10 * scale, err_msg=name)
+
+
+def test_per_pair_history_round_trips_and_is_refused_by_the_per_slot_path():
+    """The per-pair layout spreads to mirrored slots and back; a history in the wrong layout is a clear error."""
+    system, state = _scene(3, walls=False, seed=3)
+    sim = _pair(system, state, True)
+    sim, _ = jd.run(system, sim, 200)
+    pairs, idx = sim.neighbours.pairs, np.asarray(sim.neighbours.idx)
+    per_slot = np.asarray(jd.slot_history(sim))
+    assert np.abs(per_slot).max() > 0
+    for i, k in zip(*np.nonzero(idx < state.count)):  # slot (i, k) and its mirror (j, k') hold opposite springs
+        j = idx[i, k]
+        np.testing.assert_array_equal(per_slot[j, list(idx[j]).index(i)], -per_slot[i, k])
+    np.testing.assert_array_equal(nl.pair_history(pairs, per_slot), sim.history)
+    with pytest.raises(ValueError, match=r"history must be \(N, K, H\) per slot"):
+        forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, 0.0)
 
 
 def test_a_moving_wall_rebuilds_the_wall_table():

@@ -82,7 +82,7 @@ def test_neighbour_list_forces_equal_all_pairs(dim):
 def _contact_set(sim):
     """{(i, j): history} of the contacts that currently overlap."""
     idx = np.asarray(sim.neighbours.idx)
-    h = np.asarray(sim.history)
+    h = np.asarray(jd.slot_history(sim))
     n = idx.shape[0]
     out = {}
     for i, k in zip(*np.nonzero(np.abs(h).sum(-1) > 0)):

@@ -48,7 +48,7 @@ def test_lattice_mean_stress_matches_closed_form(kind, factor):
     from jaxdem.forces import particle_contacts
 
     state = run.sim.state
-    pc = particle_contacts(system, state, run.sim.neighbours.idx, run.sim.history, 0.0)
+    pc = particle_contacts(system, state, run.sim.neighbours.idx, jd.slot_history(run.sim), 0.0)
     fn = np.asarray(pc.normal_force)[np.asarray(pc.overlap) > 0]
     assert fn.size == state.count * (6 if kind == "sc" else 12)
     np.testing.assert_allclose(fn, fn.mean(), rtol=1e-6)  # all contacts carry the same force

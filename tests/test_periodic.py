@@ -95,8 +95,8 @@ def test_contact_across_the_boundary_equals_the_interior_contact(brute_force):
     assert np.all(np.linalg.norm(f_in, axis=-1) > 0.01)  # stayed in contact, loaded
     np.testing.assert_allclose(f_out, f_in, rtol=1e-9, atol=1e-9 * np.abs(f_in).max())
     np.testing.assert_allclose(sim_out.state.torque, sim_in.state.torque, rtol=1e-9, atol=1e-12)
-    h_in = np.asarray(sim_in.history)[np.asarray(sim_in.neighbours.idx) == 1]
-    h_out = np.asarray(sim_out.history)[np.asarray(sim_out.neighbours.idx) == 1]
+    h_in = np.asarray(jd.slot_history(sim_in))[np.asarray(sim_in.neighbours.idx) == 1]
+    h_out = np.asarray(jd.slot_history(sim_out))[np.asarray(sim_out.neighbours.idx) == 1]
     assert np.abs(h_in).max() > 1e-7  # the tangential spring is loaded ...
     np.testing.assert_allclose(h_out, h_in, rtol=1e-9, atol=1e-15)  # ... and survived the wrap
 

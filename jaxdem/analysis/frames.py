@@ -326,7 +326,10 @@ def frames(source, state=None, system=None, *, walls=None, thickness: float | No
     if isinstance(source, SimState):
         if system is None:
             raise ValueError("frames(SimState) needs the System (its contact model) to compute the contact forces")
-        return _from_engine(system, source.state, source.neighbours.idx, source.history, source.wall_history, float(source.time), walls, extra)
+        from ..simulate import slot_history
+
+        return _from_engine(system, source.state, source.neighbours.idx, slot_history(source), source.wall_history, float(source.time), walls,
+                            extra)
     if isinstance(source, State):
         if system is None:
             return _from_geometry(source, walls, extra)
