@@ -13,7 +13,7 @@ from .errors import SimulationError as SimulationError
 from .materials import Materials as Materials
 from .neighbours import NeighbourSearch as NeighbourSearch
 from .simulate import SimState as SimState, System as System, Trajectory as Trajectory
-from .simulate import init as init, rollout as rollout, run as run, slot_history as slot_history, step as step
+from .simulate import init as init, rollout as rollout, run as run, slot_history as slot_history, step as step, wall_slot_history as wall_slot_history
 from .state import Planes as Planes, State as State, box_walls as box_walls, overlaps as overlaps
 from .timestep import critical_step as critical_step, hertz_contact_time as hertz_contact_time
 from .timestep import rayleigh_step as rayleigh_step, recommended_step as recommended_step, stable_step as stable_step

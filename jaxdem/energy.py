@@ -38,7 +38,8 @@ def energies(system, sim) -> dict:
     un, ut = system.model.stored_energy(*particle_pairs(system, state, sim.neighbours.idx), history)
     un, ut = 0.5 * jnp.sum(un), 0.5 * jnp.sum(ut)  # each pair is in two rows
     if state.walls is not None:
-        wn, wt = system.model.stored_energy(*wall_pairs(system, state), sim.wall_history)
+        wall_history = nl.wall_slot_history(nl.walls_of(sim.neighbours), sim.wall_history)
+        wn, wt = system.model.stored_energy(*wall_pairs(system, state), wall_history)
         un, ut = un + jnp.sum(wn), ut + jnp.sum(wt)
     out = {
         "kinetic_translational": 0.5 * jnp.sum(state.mass[:, None] * state.velocity**2),

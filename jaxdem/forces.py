@@ -221,6 +221,9 @@ def particle_contacts(system, state: State, idx: Array, history: Array, dt, pair
 
 def wall_contacts(system, state: State, wall_history: Array, dt) -> ContactOutput:
     """Contact model on every (particle, wall) pair; (N, W, ...) outputs."""
+    if nl.per_pair(wall_history):
+        raise ValueError(f"wall_history must be (N, W, H) per particle-wall pair without a WallTable; got shape {wall_history.shape}. "
+                         "Convert a SimState's with jaxdem.wall_slot_history")
     c, mat = wall_pairs(system, state)
     # material indices are validated non-negative (State.create): the witness of the fusion boundary
     return evaluated_once(lambda c, mat, h: system.model(c, mat, h, dt), (c, mat, wall_history), state.material[0])
@@ -252,17 +255,20 @@ def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
     Returns the (N, W) outputs gathered from the table (zero where not listed:
     those pairs are farther apart than the skin), the per-pair outputs, the
     sums over walls of force and torque on each particle, and the force on each wall.
+    ``wall_history`` is per table entry, (Q, H), and so is the updated one (``output.history``).
     """
     n, w = state.count, state.walls.count
     listed = table.particle < n
-    p = jnp.where(listed, table.particle, 0)
     c, mat = listed_wall_pairs(system, state, table)
 
     def model(c, mat, history):
         out = system.model(c, mat, history, dt)
         return jax.tree.map(lambda a: jnp.where(listed.reshape(listed.shape + (1,) * (a.ndim - 1)), a, 0), out)
 
-    out = evaluated_once(model, (c, mat, wall_history.reshape((n * w,) + wall_history.shape[2:])[p * w + table.wall]), table.wall[0])
+    if not nl.per_pair(wall_history):
+        raise ValueError(f"wall_history must be (Q, H) per wall-table entry with a WallTable; got shape {wall_history.shape}. "
+                         "Pass a SimState's wall_history with the list's table, or convert it with neighbours.wall_slot_history")
+    out = evaluated_once(model, (c, mat, wall_history), table.wall[0])
 
     def spread(a):
         return jnp.concatenate([a, jnp.zeros((1,) + a.shape[1:], a.dtype)])[table.source]
@@ -297,7 +303,7 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
     if state.walls is not None and walls is not None:
         wc, listed_walls, f_w, t_w, wall_force = _listed_wall_contacts(system, state, walls, wall_history, dt)
         force, torque = force + f_w, torque + t_w
-        wall_history = wc.history
+        wall_history = listed_walls.output.history
     elif state.walls is not None:
         wc = wall_contacts(system, state, wall_history, dt)
         force = force + jnp.sum(wc.force, axis=1)

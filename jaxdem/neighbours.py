@@ -260,7 +260,9 @@ class WallTable:
     centre from the plane) is below the skin; the list is rebuilt when a
     particle has moved skin / 2 (as for the particle pairs) or a wall has moved
     skin / 2 since, so no listed-out pair can have closed its gap. The wall
-    contacts are evaluated on the table and gathered back into the (N, W) layout.
+    contacts are evaluated on the table and gathered back into the (N, W) layout
+    where a consumer reads them; their history stays per table entry, (Q, H)
+    (:func:`carry_wall_history` moves it when the table is rebuilt).
 
     Attributes:
       particle, wall: (Q,) the pairs' particle and wall (padding: N and 0).
@@ -710,6 +712,35 @@ def pair_history(pairs: "PairTable", history: Array) -> Array:
     listed = pairs.slot < n * k
     flat = history.reshape((n * k,) + history.shape[2:])
     return jnp.where(listed[:, None], flat[jnp.where(listed, pairs.slot, 0)], 0.0)
+
+
+def wall_slot_history(table: "WallTable | None", wall_history: Array) -> Array:
+    """The (N, W, H) view of a wall-contact history in either layout: per :class:`WallTable` entry (Q, H),
+    spread to its particle-wall pair (pairs not listed: zero), or already (N, W, H)."""
+    if not per_pair(wall_history):
+        return wall_history
+    pad = jnp.zeros((1,) + wall_history.shape[1:], wall_history.dtype)
+    return jnp.concatenate([wall_history, pad])[table.source]
+
+
+def wall_table_history(table: "WallTable", wall_history: Array) -> Array:
+    """The per-entry layout (Q, H) of an (N, W, H) wall-contact history (padding rows zero)."""
+    n, w = table.source.shape
+    listed = table.particle < n
+    flat = wall_history.reshape((n * w,) + wall_history.shape[2:])
+    return jnp.where(listed[:, None], flat[jnp.where(listed, table.particle * w + table.wall, 0)], 0.0)
+
+
+def carry_wall_history(old: "WallTable | None", new: "WallTable | None", wall_history: Array) -> Array:
+    """Carry a wall-contact history (either layout) from wall table ``old`` to the rebuilt or reallocated ``new``."""
+    if not per_pair(wall_history):
+        return wall_history
+    return wall_table_history(new, wall_slot_history(old, wall_history))
+
+
+def wall_table_changed(old: "WallTable", new: "WallTable") -> Array:
+    """Whether the entries of wall table ``new`` differ from ``old``'s (then the history rows must move)."""
+    return _any_in_batch(jnp.any(old.particle != new.particle) | jnp.any(old.wall != new.wall))
 
 
 def carry_history(old, new, history: Array) -> Array:

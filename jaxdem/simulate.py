@@ -117,7 +117,7 @@ class SimState:
     neighbours: Any  # jax_md.partition.NeighborList or neighbours.AllPairs
     history: Array  # contact history (H = model.history_width(dim), dim for Hertz-Mindlin): (P, H) per listed pair when the
     # contacts are evaluated once per pair (forces.compact_pairs), else (N, K, H) per neighbour slot; slot_history(sim) views it per slot
-    wall_history: Array | None  # (N, W, H)
+    wall_history: Array | None  # (Q, H) per WallTable entry when the list has one, else (N, W, H); wall_slot_history(sim) views it per pair
     wall_force: Array | None  # (W, dim) force of the particles on each wall
     time: Array
     step: Array
@@ -177,13 +177,22 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     pairs = nl.pairs_of(nbrs)
     rows = (pairs.capacity,) if compact_pairs(system, state, pairs) else nbrs.idx.shape  # the layout: see SimState.history
     history = jnp.zeros(rows + (width,), state.position.dtype)
-    wall_history = None if state.walls is None else jnp.zeros((state.count, state.walls.count, width), state.position.dtype)
+    table = nl.walls_of(nbrs)
+    wall_rows = None if state.walls is None else (table.capacity,) if table is not None else (state.count, state.walls.count)
+    wall_history = None if wall_rows is None else jnp.zeros(wall_rows + (width,), state.position.dtype)
     sim = SimState(
         state, nbrs, history, wall_history, None, jnp.zeros((), state.position.dtype), jnp.zeros((), jnp.int32),
         Ledger.zero(state.position.dtype) if system.track_energy else None, jnp.zeros((), jnp.int32), -jnp.ones((), jnp.int32),
         -jnp.ones((), jnp.int32), search, bonds,
     )
     return _refresh(system, sim)
+
+
+def wall_slot_history(sim: SimState) -> Array | None:
+    """The wall-contact history of ``sim`` per particle-wall pair, (N, W, H), whichever layout it is stored in."""
+    if sim.wall_history is None:
+        return None
+    return nl.wall_slot_history(nl.walls_of(sim.neighbours), sim.wall_history)
 
 
 def slot_history(sim: SimState) -> Array:
@@ -226,7 +235,7 @@ def check_resolution(state: State) -> None:
 @jax.jit
 def _refresh(system: System, sim: SimState) -> SimState:
     """Recompute forces at the current state without advancing the history."""
-    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, sim.bonds, nl.pairs_of(sim.neighbours))
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, wall_slot_history(sim), 0.0, sim.bonds, nl.pairs_of(sim.neighbours))
     state = sim.state.replace(force=inter.force, torque=_torque(system, sim.state, inter))
     return sim.replace(state=state, wall_force=inter.wall_force)
 
@@ -252,7 +261,11 @@ def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
         reach = sim.search.cutoff + sim.search.skin
         nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin, state.walls,
                                            state.radius)
-    inter = interactions(system, state, nbrs.idx, history, sim.wall_history, dt, sim.bonds, nl.pairs_of(nbrs), nl.walls_of(nbrs))
+    wall_history = sim.wall_history
+    if wall_history is not None and nl.per_pair(wall_history):  # per wall-table entry: moved when the rebuilt table differs
+        old, new = nl.walls_of(sim.neighbours), nl.walls_of(nbrs)
+        wall_history = jax.lax.cond(nl.wall_table_changed(old, new), lambda h: nl.carry_wall_history(old, new, h), lambda h: h, wall_history)
+    inter = interactions(system, state, nbrs.idx, history, wall_history, dt, sim.bonds, nl.pairs_of(nbrs), nl.walls_of(nbrs))
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
     ledger = sim.ledger
@@ -400,7 +413,7 @@ def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int |
 
 
 def _contacts(system, sim) -> dict:
-    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, sim.wall_history, 0.0, pairs=nl.pairs_of(sim.neighbours))
+    inter = interactions(system, sim.state, sim.neighbours.idx, sim.history, wall_slot_history(sim), 0.0, pairs=nl.pairs_of(sim.neighbours))
     pc = inter.particle
     out = {"contact_index": sim.neighbours.idx, "contact_overlap": pc.overlap, "contact_normal_force": pc.normal_force, "contact_force": pc.force}
     if inter.wall is not None:
@@ -506,7 +519,10 @@ def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_w
     if any(grow):
         new = allocate(extra_capacity + grow[0], extra_pairs + grow[1], extra_walls + grow[2])
     history = jax.jit(nl.carry_history)(sim.neighbours, new, sim.history)
-    return sim.replace(neighbours=new, history=history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32),
+    wall_history = sim.wall_history
+    if wall_history is not None:
+        wall_history = jax.jit(nl.carry_wall_history)(nl.walls_of(sim.neighbours), nl.walls_of(new), wall_history)
+    return sim.replace(neighbours=new, history=history, wall_history=wall_history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32),
                        error_particle=-jnp.ones((), jnp.int32))
 
 

@@ -52,7 +52,8 @@ def test_compact_run_equals_per_slot_run(dim):
     np.testing.assert_allclose(a.state.torque, b.state.torque, rtol=0, atol=1e-9 * float(np.abs(b.state.torque).max()))
     assert a.history.shape == (a.neighbours.pairs.capacity, dim) and b.history.shape == b.neighbours.idx.shape + (dim,)  # per pair / per slot
     np.testing.assert_allclose(jd.slot_history(a), b.history, rtol=0, atol=1e-9 * float(np.abs(b.history).max()))
-    np.testing.assert_allclose(a.wall_history, b.wall_history, rtol=0, atol=1e-9 * float(np.abs(b.wall_history).max()))
+    assert a.wall_history.shape == (a.neighbours.walls.capacity, dim) and b.wall_history.ndim == 3  # per table entry / per pair
+    np.testing.assert_allclose(jd.wall_slot_history(a), b.wall_history, rtol=0, atol=1e-9 * float(np.abs(b.wall_history).max()))
     np.testing.assert_allclose(a.wall_force, b.wall_force, rtol=0, atol=1e-9 * scale)
     assert float(np.abs(b.wall_history).max()) > 0 and float(np.abs(b.history).max()) > 0  # contacts with history were compared
 

@@ -117,7 +117,7 @@ def test_incline_rest_versus_rolling(tan_theta, moves):
         # (the sudden load overshoots into plastic rolling at first, so the position itself is path-dependent)
         k_r = 2.25 * 0.1**2 * 2 * ESTAR * np.sqrt(R * DELTA * np.cos(theta) ** (2 / 3)) * R**2
         arm = R - DELTA
-        assert -float(sim.wall_history[0, 0, 3]) == pytest.approx(MASS * G * np.sin(theta) * arm / k_r, rel=2e-3)
+        assert -float(jd.wall_slot_history(sim)[0, 0, 3]) == pytest.approx(MASS * G * np.sin(theta) * arm / k_r, rel=2e-3)
         assert np.abs(v[-10:]).max() < 1e-4
         assert 0 < traj["position"][-1, 0, 0] < 0.01 * R
         return

@@ -326,9 +326,9 @@ def frames(source, state=None, system=None, *, walls=None, thickness: float | No
     if isinstance(source, SimState):
         if system is None:
             raise ValueError("frames(SimState) needs the System (its contact model) to compute the contact forces")
-        from ..simulate import slot_history
+        from ..simulate import slot_history, wall_slot_history
 
-        return _from_engine(system, source.state, source.neighbours.idx, slot_history(source), source.wall_history, float(source.time), walls,
+        return _from_engine(system, source.state, source.neighbours.idx, slot_history(source), wall_slot_history(source), float(source.time), walls,
                             extra)
     if isinstance(source, State):
         if system is None:

@@ -184,13 +184,13 @@ def lab_step(system, stage: Stage, lab: LabState) -> LabState:
 def start(system, sim: SimState) -> LabState:
     """The measurement of a freshly initialised (or restarted) simulation."""
     from ..forces import interactions
-    from ..simulate import slot_history
+    from ..simulate import slot_history, wall_slot_history
 
     if system.bonds is not None:
         raise ValueError("System.bonds: the lab's stress (Love-Weber sum over contacts) and its servo do not include bond "
                          "forces yet; a bonded specimen would be measured and controlled wrongly")
 
-    inter = interactions(system, sim.state, sim.neighbours.idx, slot_history(sim), sim.wall_history, 0.0)
+    inter = interactions(system, sim.state, sim.neighbours.idx, slot_history(sim), wall_slot_history(sim), 0.0)
     return LabState(sim, measure(sim.state, sim.neighbours.idx, inter.particle, inter.wall, inter.wall_force))
 
 

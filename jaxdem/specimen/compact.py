@@ -49,7 +49,7 @@ import numpy as np
 from ..contact.geometry import dot
 from ..forces import interactions
 from ..neighbours import NeighbourSearch
-from ..simulate import SimState, System, init, reallocate, run, slot_history
+from ..simulate import SimState, System, init, reallocate, run, slot_history, wall_slot_history
 from ..state import State
 from .generate import solid_volume
 
@@ -92,7 +92,7 @@ def _scaled(state, factor: float):
 @jax.jit
 def _measures(system, sim: SimState):
     state = sim.state
-    inter = interactions(system, state, sim.neighbours.idx, slot_history(sim), sim.wall_history, 0.0)
+    inter = interactions(system, state, sim.neighbours.idx, slot_history(sim), wall_slot_history(sim), 0.0)
     pc = inter.particle
     contact = jnp.sqrt(dot(pc.force, pc.force))
     in_contact = pc.overlap > 0
