@@ -43,7 +43,7 @@ class Interactions(NamedTuple):
     force: Array  # (N, dim) contact + body forces on each particle
     torque: Array  # (N, rot) or (N, 0) without friction
     history: Array  # updated tangential history of particle contacts, in the layout it came in: (P, H) per listed pair or (N, K, H)
-    wall_history: Array | None  # (N, W, dim)
+    wall_history: Array | None  # updated wall-contact history, in the layout it came in: (Q, H) per WallTable entry or (N, W, H)
     particle: ContactOutput  # per slot, (N, K, ...)
     wall: ContactOutput | None  # per particle-wall pair, (N, W, ...)
     wall_force: Array | None  # (W, dim) force exerted by the particles on each wall
@@ -156,7 +156,7 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     of the (N, K) arrays).
     """
     _check_layout(history, True)
-    n, k = idx.shape
+    n = idx.shape[0]
     listed, i, j, _ = _pair_indices(idx, pairs.slot)
     c, mat = _pairs_of(system, state, listed, i, j)
 
