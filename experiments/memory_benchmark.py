@@ -62,7 +62,7 @@ def child(a: int, precision: int, steps: int, chunk: int) -> dict:
     nb = sim.neighbours
     sim = simulate.reallocate(sim, max(16 - nb.idx.shape[1], 0), max(4 * n - nb.pairs.capacity, 0), max(n - nb.walls.capacity, 0))
     state_bytes = sum(np.asarray(x).nbytes for x in jax.tree.leaves(sim))
-    compiled = simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=()).compile()
+    compiled = simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=(), n_run=1).compile()
     m = compiled.memory_analysis()
     xla_bytes = m.argument_size_in_bytes + m.output_size_in_bytes + m.temp_size_in_bytes
     sim, _ = jd.run(system, sim, steps, record_every=chunk, records_per_chunk=1)

@@ -58,7 +58,7 @@ def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs
     sim = simulate.reallocate(sim, max(capacity - k0, 0), max(int(pairs * n) - p0, 0), max(int(wall_pairs * n) - q0, 0))
     # compile time: the chunk compiled ahead of time on its own
     t0 = time.perf_counter()
-    simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=()).compile()
+    simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=(), n_run=1).compile()
     compile_s = time.perf_counter() - t0
     # warm-up: let jit compile and run the chunk once from the initial state (result discarded)
     warm, _ = jd.run(system, sim, chunk, record_every=chunk, records_per_chunk=1)

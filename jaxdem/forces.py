@@ -133,12 +133,6 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
     return c, system.materials.pair(state.material[i], state.material[j])
 
 
-def _spread(pairs, seen_from_i: Array, seen_from_j: Array) -> Array:
-    """(N, K, ...) per-slot values from per-pair values seen from either body (zero on padding)."""
-    pad = jnp.zeros((1,) + seen_from_i.shape[1:], seen_from_i.dtype)
-    return jnp.concatenate([seen_from_i, seen_from_j, pad])[pairs.source]
-
-
 def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) -> tuple[ContactOutput, PairContacts, Array, Array]:
     """The contact model once per listed pair (a :class:`~jaxdem.neighbours.PairTable`).
 
@@ -167,14 +161,14 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
         return out, (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
 
     out, torque_j = evaluated_once(model, (c, mat, history), pairs.slot[0])
-    odd = lambda a: _spread(pairs, a, -a)
-    even = lambda a: _spread(pairs, a, a)
+    odd = lambda a: nl.spread_pairs(pairs, a, -a)
+    even = lambda a: nl.spread_pairs(pairs, a, a)
     ends = jnp.concatenate([i, j])
     if system.model.needs_rotation:
         sums = jax.ops.segment_sum(jnp.concatenate([jnp.concatenate([out.force, out.torque], 1), jnp.concatenate([-out.force, torque_j], 1)]),
                                    ends, n)
         force, torque = sums[:, :state.dim], sums[:, state.dim:]
-        slot_torque = _spread(pairs, out.torque, torque_j)
+        slot_torque = nl.spread_pairs(pairs, out.torque, torque_j)
     else:
         force = jax.ops.segment_sum(jnp.concatenate([out.force, -out.force]), ends, n)
         torque = jnp.zeros((n, 0), force.dtype)
@@ -270,10 +264,7 @@ def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
                          "Pass a SimState's wall_history with the list's table, or convert it with neighbours.wall_slot_history")
     out = evaluated_once(model, (c, mat, wall_history), table.wall[0])
 
-    def spread(a):
-        return jnp.concatenate([a, jnp.zeros((1,) + a.shape[1:], a.dtype)])[table.source]
-
-    per_wall = jax.tree.map(spread, out)
+    per_wall = jax.tree.map(lambda a: nl.spread_walls(table, a), out)
     sums = jax.ops.segment_sum(jnp.concatenate([out.force, out.torque], 1), table.particle, n)
     wall_force = -jax.ops.segment_sum(out.force, table.wall, w)
     return per_wall, ListedWallContacts(table.particle, table.wall, out), sums[:, :state.dim], sums[:, state.dim:], wall_force

@@ -692,6 +692,22 @@ def per_pair(history: Array) -> bool:
     return history.ndim == 2
 
 
+def spread_pairs(pairs: "PairTable", seen_from_i: Array, seen_from_j: Array) -> Array:
+    """(N, K, ...) per-slot values from per-pair values (P, ...) seen from either body.
+
+    i's slot for j gets ``seen_from_i``, j's slot for i ``seen_from_j``, empty slots zero
+    (``pairs.source`` indexes the concatenation [seen_from_i, seen_from_j, 0]).
+    """
+    pad = jnp.zeros((1,) + seen_from_i.shape[1:], seen_from_i.dtype)
+    return jnp.concatenate([seen_from_i, seen_from_j, pad])[pairs.source]
+
+
+def spread_walls(table: "WallTable", per_entry: Array) -> Array:
+    """(N, W, ...) per particle-wall values from per-entry values (Q, ...) of a :class:`WallTable` (pairs not listed: zero)."""
+    pad = jnp.zeros((1,) + per_entry.shape[1:], per_entry.dtype)
+    return jnp.concatenate([per_entry, pad])[table.source]
+
+
 def slot_history(pairs: "PairTable | None", history: Array) -> Array:
     """The per-slot view (N, K, H) of a contact history in either layout.
 
@@ -702,8 +718,7 @@ def slot_history(pairs: "PairTable | None", history: Array) -> Array:
     """
     if not per_pair(history):
         return history
-    pad = jnp.zeros((1,) + history.shape[1:], history.dtype)
-    return jnp.concatenate([history, -history, pad])[pairs.source]
+    return spread_pairs(pairs, history, -history)
 
 
 def pair_history(pairs: "PairTable", history: Array) -> Array:
@@ -719,8 +734,7 @@ def wall_slot_history(table: "WallTable | None", wall_history: Array) -> Array:
     spread to its particle-wall pair (pairs not listed: zero), or already (N, W, H)."""
     if not per_pair(wall_history):
         return wall_history
-    pad = jnp.zeros((1,) + wall_history.shape[1:], wall_history.dtype)
-    return jnp.concatenate([wall_history, pad])[table.source]
+    return spread_walls(table, wall_history)
 
 
 def wall_table_history(table: "WallTable", wall_history: Array) -> Array:

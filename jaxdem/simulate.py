@@ -442,16 +442,33 @@ def _observe(system: System, sim: SimState, fields: tuple[str, ...]) -> dict:
 RECORDABLE = ("position", "velocity", "angular_velocity", "force", "torque", "wall_force", "wall_position", "energy", "contacts", "orientation")
 
 
+def recorded_loop(advance: Callable, observe: Callable, carry, n_records: int, n_run):
+    """``n_run`` (traced, <= ``n_records``) times: ``carry = advance(carry)``, then ``observe(carry)`` into row k
+    of buffers with ``n_records`` rows (the rows past ``n_run`` stay zero).
+
+    The number of records run is data, not shape, so a runner's last, shorter
+    chunk reuses the compiled program of the full ones instead of compiling
+    another (~5 s for a lab stage).
+    """
+    shapes = jax.eval_shape(observe, carry)
+    rows = jax.tree.map(lambda a: jnp.zeros((n_records,) + a.shape, a.dtype), shapes)
+
+    def one_record(k, c):
+        c, rows = c
+        c = advance(c)
+        rows = jax.tree.map(lambda b, o: jax.lax.dynamic_update_index_in_dim(b, o, k, 0), rows, observe(c))
+        return c, rows
+
+    return jax.lax.fori_loop(0, n_run, one_record, (carry, rows))
+
+
 @partial(jax.jit, static_argnames=("n_records", "every", "fields"))
-def _chunk(system: System, sim: SimState, n_records: int, every: int, fields: tuple[str, ...]):
-    def advance(s, _):
-        return step(system, s), None
+def _chunk(system: System, sim: SimState, n_records: int, every: int, fields: tuple[str, ...], n_run):
+    """``n_run`` records of ``every`` steps each, in a program with room for ``n_records`` (:func:`recorded_loop`)."""
+    def advance(s):
+        return jax.lax.scan(lambda c, _: (step(system, c), None), s, None, length=every)[0]
 
-    def one_record(s, _):
-        s = jax.lax.scan(advance, s, None, length=every)[0]
-        return s, (s.time, s.step, _observe(system, s, fields))
-
-    return jax.lax.scan(one_record, sim, None, length=n_records)
+    return recorded_loop(advance, lambda s: (s.time, s.step, _observe(system, s, fields)), sim, n_records, n_run)
 
 
 @dataclasses.dataclass
@@ -575,8 +592,9 @@ def run(
         bar = tqdm(total=n_steps, unit="step", desc="jaxdem", dynamic_ncols=True)
     done, extra, extra_pairs, extra_walls = 0, 0, 0, 0
     while done < total_records:
-        n = min(per_chunk, total_records - done)
-        new, (t, k, obs) = _chunk(system, sim, n, every, fields)
+        n = min(per_chunk, total_records - done)  # the last chunk reuses the full chunks' program
+        new, (t, k, obs) = _chunk(system, sim, per_chunk, every, fields, n)
+        t, k, obs = t[:n], k[:n], jax.tree.map(lambda a: a[:n], obs)
         code = int(new.error)
         if code & NEIGHBOUR_OVERFLOW:
             if nl.capacity_overflow(new.neighbours):  # a row, a cell or the pair table is full: more slots

@@ -84,3 +84,18 @@ def test_gradients_are_finite_and_match_finite_differences(leaf):
     fd = (spin_out(x0 + h) - spin_out(x0 - h)) / (2 * h)
     assert np.isfinite(g)
     np.testing.assert_allclose(g, fd, rtol=2e-3, atol=1e-8 * abs(fd) + 1e-12)
+
+
+def test_a_shorter_last_chunk_reuses_the_compiled_chunk():
+    """7 records in chunks of 3 (3 + 3 + 1): one compiled program, and the records equal one chunk of 7."""
+    from jaxdem import simulate
+
+    system, state, search, _ = two_sphere_impact(0.2)
+    sim = jd.init(system, state, search)
+    jax.clear_caches()
+    chunked_sim, chunked = jd.run(system, sim, 70, record_every=10, record=("position",), records_per_chunk=3)
+    assert simulate._chunk._cache_size() == 1
+    whole_sim, whole = jd.run(system, sim, 70, record_every=10, record=("position",), records_per_chunk=7)
+    np.testing.assert_array_equal(chunked.step, np.arange(10, 71, 10))
+    np.testing.assert_array_equal(chunked["position"], whole["position"])
+    np.testing.assert_array_equal(chunked_sim.state.position, whole_sim.state.position)

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import NEIGHBOUR_OVERFLOW, SimulationError
 from ..neighbours import capacity_overflow, grown_capacity
-from ..simulate import reallocate
+from ..simulate import reallocate, recorded_loop
 from .control import LabState, Stage, lab_step, start
 from .stress import box_extent, kinetic_stress
 
@@ -48,12 +48,12 @@ def _observe(lab: LabState, stage: Stage) -> dict:
 
 
 @partial(jax.jit, static_argnames=("n_records", "every"))
-def _lab_chunk(system, stage: Stage, lab: LabState, n_records: int, every: int):
-    def one_record(s, _):
-        s = jax.lax.scan(lambda c, _: (lab_step(system, stage, c), None), s, None, length=every)[0]
-        return s, _observe(s, stage)
+def _lab_chunk(system, stage: Stage, lab: LabState, n_records: int, every: int, n_run):
+    """``n_run`` records of ``every`` steps in a program with room for ``n_records`` (:func:`jaxdem.simulate.recorded_loop`)."""
+    def advance(s):
+        return jax.lax.scan(lambda c, _: (lab_step(system, stage, c), None), s, None, length=every)[0]
 
-    return jax.lax.scan(one_record, lab, None, length=n_records)
+    return recorded_loop(advance, lambda s: _observe(s, stage), lab, n_records, n_run)
 
 
 def begin(system, sim) -> LabState:
@@ -90,8 +90,9 @@ def run_stage(
     total = n_steps // record_every
     done, extra, extra_pairs, extra_walls, chunks, per_chunk = 0, 0, 0, 0, [], records_per_chunk
     while done < total:
-        n = min(per_chunk, total - done)
-        new, obs = _lab_chunk(system, stage, lab, n, record_every)
+        n = min(per_chunk, total - done)  # the last chunk reuses the full chunks' program
+        new, obs = _lab_chunk(system, stage, lab, per_chunk, record_every, n)
+        obs = jax.tree.map(lambda a: a[:n], obs)
         code = int(new.sim.error)
         if code & NEIGHBOUR_OVERFLOW:
             if capacity_overflow(new.sim.neighbours):  # a row, a cell or the pair table is full: more slots
