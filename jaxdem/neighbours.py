@@ -538,6 +538,31 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
     return jax.lax.cond(rebuild, rebuilt, lambda args: args, (nb, history))
 
 
+def split_update(nbrs) -> bool:
+    """Whether :func:`needs_rebuild` and :func:`rebuild` can replace :func:`update` for this list (a non-periodic
+    :class:`CellList`), so that a runner can take the rebuild decision outside the step (``simulate._chunk``)."""
+    return isinstance(nbrs, CellList) and not nbrs.periodic
+
+
+def needs_rebuild(nb: CellList, position: Array, walls=None, radius=None) -> Array:
+    """The decision of :func:`update` for a non-periodic :class:`CellList`: some particle (or, with a
+    :class:`WallTable`, some wall) has moved skin / 2 since the build."""
+    moved = _moved_beyond(position - nb.reference_position, 0.5 * nb.skin)
+    if nb.walls is not None and walls is not None and radius is not None:
+        moved = moved | _moved_beyond(walls.point - nb.walls.reference_point, 0.5 * nb.skin)
+    return moved
+
+
+def rebuild(nb: CellList, position: Array, history: Array, walls=None, radius=None) -> tuple[CellList, Array]:
+    """What :func:`update` does when :func:`needs_rebuild`: a new list (and wall table) at ``position``, the
+    history carried over."""
+    new = _build(nb, position, None)
+    table = nb.walls if walls is not None and radius is not None else None
+    if table is not None:
+        new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
+    return new, carry_history(nb, new, history)
+
+
 def _moved_beyond(displacement: Array, limit) -> Array:
     """Whether some row of ``displacement`` (M, dim) is longer than ``limit`` (always, for a negative limit).
 

@@ -249,22 +249,41 @@ def step(system: System, sim: SimState) -> SimState:
     return advance(system, sim)[0]
 
 
-def advance(system: System, sim: SimState) -> tuple[SimState, Interactions]:
-    """:func:`step`, also returning the step's :class:`~jaxdem.forces.Interactions` (for measurements)."""
+def _drifted(system: System, sim: SimState) -> State:
+    """The state after the first half kick and the drift of a step (positions x_{k+1}, velocities v_{k+1/2})."""
+    rotation = system.model.needs_rotation
+    return drift(half_kick(sim.state, system.dt, rotation), system.dt, rotation)
+
+
+def advance(system: System, sim: SimState, list_update: str = "auto") -> tuple[SimState, Interactions]:
+    """:func:`step`, also returning the step's :class:`~jaxdem.forces.Interactions` (for measurements).
+
+    ``list_update``: ``"auto"`` rebuilds the neighbour list inside the step when it is stale (a ``lax.cond``);
+    ``"keep"`` and ``"rebuild"`` (non-periodic cell lists only, :func:`neighbours.split_update`) skip the
+    test and keep or rebuild it, for a runner that takes the decision outside the step (:func:`_chunk`).
+    """
     dt = system.dt
     rotation = system.model.needs_rotation
-    state = half_kick(sim.state, dt, rotation)
-    state = drift(state, dt, rotation)
-    if state.cell is None:
-        nbrs, history = nl.update(sim.neighbours, state.position, sim.history, state.walls, state.radius)
-    else:
-        reach = sim.search.cutoff + sim.search.skin
-        nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin, state.walls,
-                                           state.radius)
+    state = _drifted(system, sim)
     wall_history = sim.wall_history
-    if wall_history is not None and nl.per_pair(wall_history):  # per wall-table entry: moved when the rebuilt table differs
-        old, new = nl.walls_of(sim.neighbours), nl.walls_of(nbrs)
-        wall_history = jax.lax.cond(nl.wall_table_changed(old, new), lambda h: nl.carry_wall_history(old, new, h), lambda h: h, wall_history)
+    compact_walls = wall_history is not None and nl.per_pair(wall_history)
+    if list_update == "keep":
+        nbrs, history = sim.neighbours, sim.history
+    elif list_update == "rebuild":
+        nbrs, history = nl.rebuild(sim.neighbours, state.position, sim.history, state.walls, state.radius)
+        if compact_walls:
+            wall_history = nl.carry_wall_history(nl.walls_of(sim.neighbours), nl.walls_of(nbrs), wall_history)
+    else:
+        if state.cell is None:
+            nbrs, history = nl.update(sim.neighbours, state.position, sim.history, state.walls, state.radius)
+        else:
+            reach = sim.search.cutoff + sim.search.skin
+            nbrs, history = nl.update_periodic(sim.neighbours, state.position, sim.history, state.cell, reach, sim.search.skin,
+                                               state.walls, state.radius)
+        if compact_walls:  # per wall-table entry: moved when the rebuilt table differs
+            old, new = nl.walls_of(sim.neighbours), nl.walls_of(nbrs)
+            wall_history = jax.lax.cond(nl.wall_table_changed(old, new), lambda h: nl.carry_wall_history(old, new, h), lambda h: h,
+                                        wall_history)
     inter = interactions(system, state, nbrs.idx, history, wall_history, dt, sim.bonds, nl.pairs_of(nbrs), nl.walls_of(nbrs))
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
@@ -462,10 +481,41 @@ def recorded_loop(advance: Callable, observe: Callable, carry, n_records: int, n
     return jax.lax.fori_loop(0, n_run, one_record, (carry, rows))
 
 
+def _steps_with_rebuilds_outside(system: System, sim: SimState, n_steps: int) -> SimState:
+    """``n_steps`` steps with the neighbour-list decision taken between steps instead of inside each.
+
+    Two nested ``while_loop``s: the inner one takes steps while the list stays valid for the next step's
+    drifted positions (the list is then a loop invariant, read in place), the outer one takes the next step
+    with an unconditional rebuild. In the step's own ``lax.cond`` the branch that keeps the list copies it
+    and the history every step, because XLA gives a conditional's outputs their own buffers (docs/design.md).
+    The same operations in the same order as :func:`step`'s, so the same trajectory. Not differentiable
+    (``while_loop``): :func:`rollout` keeps the ``scan``.
+    """
+    end = sim.step + n_steps
+
+    def stale(s):
+        d = _drifted(system, s)
+        return nl.needs_rebuild(s.neighbours, d.position, d.walls, d.radius)
+
+    def keep(s):
+        return advance(system, s, "keep")[0]
+
+    def rebuilt(s):
+        return advance(system, s, "rebuild")[0]
+
+    def some_steps(s):
+        s = jax.lax.while_loop(lambda s: (s.step < end) & ~stale(s), keep, s)
+        return jax.lax.while_loop(lambda s: (s.step < end) & stale(s), rebuilt, s)
+
+    return jax.lax.while_loop(lambda s: s.step < end, some_steps, sim)
+
+
 @partial(jax.jit, static_argnames=("n_records", "every", "fields"))
 def _chunk(system: System, sim: SimState, n_records: int, every: int, fields: tuple[str, ...], n_run):
     """``n_run`` records of ``every`` steps each, in a program with room for ``n_records`` (:func:`recorded_loop`)."""
     def advance(s):
+        if nl.split_update(s.neighbours) and s.state.cell is None:
+            return _steps_with_rebuilds_outside(system, s, every)
         return jax.lax.scan(lambda c, _: (step(system, c), None), s, None, length=every)[0]
 
     return recorded_loop(advance, lambda s: (s.time, s.step, _observe(system, s, fields)), sim, n_records, n_run)

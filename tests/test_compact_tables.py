@@ -206,3 +206,24 @@ def test_evaluated_once_stays_a_conditional_in_a_shared_rebuild_batch():
         np.testing.assert_array_equal(g(x, w), jnp.sin(x) * 3)
         assert "conditional(" in g.lower(x, w).compile().as_text()
         assert np.all(np.isnan(g(x, jnp.asarray([0, -1, 2]))))  # one broken member poisons the batch: never silent
+
+
+@pytest.mark.parametrize("compact", [True, False])
+def test_runner_with_rebuilds_between_steps_equals_the_scanned_step(compact):
+    """jd.run takes the list decision between steps (nested while loops); rollout keeps it inside the step
+    (a lax.cond): the same steps, rebuilds, histories and trajectory (to rounding), moving lid included."""
+    from jaxdem import simulate
+
+    system, state = _scene(3, lid_speed=0.5)
+    sim = _pair(system, state, compact)
+    ref = np.asarray(sim.neighbours.reference_position)
+    a, _ = jd.run(system, sim, 600, record_every=200)
+    b = jax.jit(lambda s: simulate.rollout(system, s, 600))(sim)
+    assert not np.array_equal(ref, np.asarray(a.neighbours.reference_position)), "the list was never rebuilt"
+    assert int(a.step) == int(b.step) == 600 and int(a.error) == int(b.error) == 0
+    np.testing.assert_array_equal(a.neighbours.reference_position, b.neighbours.reference_position)  # rebuilt at the same steps
+    np.testing.assert_array_equal(a.neighbours.idx, b.neighbours.idx)
+    np.testing.assert_allclose(a.state.position, b.state.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.history, b.history, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.wall_history, b.wall_history, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(a.state.force, b.state.force, rtol=0, atol=1e-9 * float(np.abs(b.state.force).max()))
