@@ -155,7 +155,10 @@ def test_deposition_settles_every_particle_into_the_container():
     system = jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(1e-5),
                        gravity=jnp.asarray([0.0, 0.0, -9.81]))
     search = jd.NeighbourSearch.for_particles(pos, radii, box=[0.008, 0.008, 0.03])
-    sim = compact.deposit(system, state, layers=3, interval_steps=1500, settle_steps=20000, search=search)
+    # 30,000 settling steps: the packing is chaotic, and with 20,000 one realisation (that of the runner whose
+    # rebuilds run between steps, equal to the scanned step's to 6e-17 m after 5,000 steps) still had a late
+    # rearrangement moving (KE 1.7x the bound below); after 30,000 both realisations are 4-12x below it
+    sim = compact.deposit(system, state, layers=3, interval_steps=1500, settle_steps=30000, search=search)
     x = np.asarray(sim.state.position)
     assert not np.any(np.asarray(sim.state.driven)), "every layer released"
     assert np.all(x - radii[:, None] > -0.05 * radii[:, None]) and np.all(x[:, :2] + radii[:, None] < 0.008 * 1.0 + 0.05e-3)
