@@ -523,19 +523,25 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
     else:
         x, shape = position, None
         moved = _moved_beyond(x - nb.reference_position, 0.5 * nb.skin)
+    stale = _any_in_batch(moved | _walls_moved(nb, walls, radius))
+    rebuilt = lambda args: _rebuilt(args[0], x, shape, position, args[1], walls, radius)
+    return jax.lax.cond(stale, rebuilt, lambda args: args, (nb, history))
+
+
+def _walls_moved(nb: CellList, walls, radius) -> Array:
+    """Whether, with a :class:`WallTable` (and the ``walls`` and ``radius`` it was built for), a wall has moved skin / 2."""
+    if nb.walls is None or walls is None or radius is None:
+        return jnp.array(False)
+    return _moved_beyond(walls.point - nb.walls.reference_point, 0.5 * nb.skin)
+
+
+def _rebuilt(nb: CellList, x: Array, shape, position: Array, history: Array, walls, radius) -> tuple[CellList, Array]:
+    """A new list at ``x`` (fractional in a periodic ``shape``), its wall table at ``position``, the history carried over."""
+    new = _build(nb, x, shape)
     table = nb.walls if walls is not None and radius is not None else None
     if table is not None:
-        moved = moved | _moved_beyond(walls.point - table.reference_point, 0.5 * nb.skin)
-    rebuild = _any_in_batch(moved)
-
-    def rebuilt(args):
-        old, h = args
-        new = _build(old, x, shape)
-        if table is not None:
-            new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
-        return new, carry_history(old, new, h)
-
-    return jax.lax.cond(rebuild, rebuilt, lambda args: args, (nb, history))
+        new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
+    return new, carry_history(nb, new, history)
 
 
 def split_update(nbrs) -> bool:
@@ -547,20 +553,13 @@ def split_update(nbrs) -> bool:
 def needs_rebuild(nb: CellList, position: Array, walls=None, radius=None) -> Array:
     """The decision of :func:`update` for a non-periodic :class:`CellList`: some particle (or, with a
     :class:`WallTable`, some wall) has moved skin / 2 since the build."""
-    moved = _moved_beyond(position - nb.reference_position, 0.5 * nb.skin)
-    if nb.walls is not None and walls is not None and radius is not None:
-        moved = moved | _moved_beyond(walls.point - nb.walls.reference_point, 0.5 * nb.skin)
-    return moved
+    return _moved_beyond(position - nb.reference_position, 0.5 * nb.skin) | _walls_moved(nb, walls, radius)
 
 
 def rebuild(nb: CellList, position: Array, history: Array, walls=None, radius=None) -> tuple[CellList, Array]:
     """What :func:`update` does when :func:`needs_rebuild`: a new list (and wall table) at ``position``, the
     history carried over."""
-    new = _build(nb, position, None)
-    table = nb.walls if walls is not None and radius is not None else None
-    if table is not None:
-        new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
-    return new, carry_history(nb, new, history)
+    return _rebuilt(nb, position, None, position, history, walls, radius)
 
 
 def _moved_beyond(displacement: Array, limit) -> Array:
