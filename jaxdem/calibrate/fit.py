@@ -137,11 +137,14 @@ def gauss_newton_covariance(jacobian, residuals, transform_jacobian=None) -> np.
     return cov
 
 
-def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None, costs=None, residual=None) -> CalibrationResult:
-    """The result at ``u``; ``jacobian`` and ``residual`` at ``u`` are reused when the fit has them."""
+def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=None, costs=None, residual=None,
+            jacobian_fn=None) -> CalibrationResult:
+    """The result at ``u``; ``jacobian`` and ``residual`` at ``u`` are reused when the fit has them, and so is
+    the fit's compiled ``jacobian_fn`` (a fresh ``jacfwd`` wrapper would compile the Jacobian program again)."""
     final_costs = np.array(costs, dtype=float) if costs is not None else None
     if jacobian is None or residual is None:  # one compiled pass gives both
-        jacobian, residual = jax.jit(jacobian_and_residual(residual_fn))(jnp.asarray(u))
+        jacobian_fn = jacobian_fn or jax.jit(jacobian_and_residual(residual_fn))
+        jacobian, residual = jacobian_fn(jnp.asarray(u))
         counts["jacobian"] += 1
     r = residual
     cov = gauss_newton_covariance(jacobian, r, space.transform_jacobian(u))
@@ -251,7 +254,7 @@ def calibrate(
             history.append([float(loss_fn(u)), *np.asarray(u)])
             counts["forward"] += 1
             costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
-        jac = r = None
+        jac = r = jac_and_res = None
         exact = True
     else:
         jac_and_res = jax.jit(jacobian_and_residual(residual_fn))
@@ -305,7 +308,7 @@ def calibrate(
         bar.close()
     if not exact:  # the covariance needs the exact Jacobian at the optimum, not the last secant update
         jac = None
-    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs, r)
+    return _finish(space, residual_fn, np.asarray(u), history, counts, t0, curves, model, jac, costs, r, jac_and_res)
 
 
 __all__ = ["CalibrationResult", "calibrate", "gauss_newton_covariance", "jacobian_and_residual", "predict_at"]
