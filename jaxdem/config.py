@@ -732,6 +732,7 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
     from .damping import LocalDamping
     from .materials import Materials
     from .neighbours import NeighbourSearch
+    from .lab.scenes import DENSE_FRACTION
     from .scenes import _cast
     from .simulate import System
     from .state import State
@@ -790,8 +791,10 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
         return n
 
     if cfg.lab is not None:
+        # an isotropic stage compacts the gas: its rows and pair table are sized for the dense state from the start
+        dense = DENSE_FRACTION[dim] if any(s.test == "isotropic" for s in cfg.lab.stages) else None
         search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
-                                               capacity_multiplier=max(cfg.neighbours.capacity_multiplier, 1.5))
+                                               capacity_multiplier=max(cfg.neighbours.capacity_multiplier, 1.5), dense_fraction=dense)
         return Scene(cfg, system, state, search, [], cfg.lab.record_every)
     if cfg.stages:
         stages = []

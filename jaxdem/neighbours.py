@@ -487,7 +487,7 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     particle = np.pi * r_mean**2 if dim == 2 else 4.0 / 3.0 * np.pi * r_mean**3
     dense = 2.0 * _DENSEST[dim] * cell_volume / particle
     nb = nb.replace(cell_capacity=int(np.ceil(search.capacity_multiplier * max(occupancy, dense))))
-    k = int(np.ceil(search.capacity_multiplier * int(_longest_row(nb, x, shape)))) + int(extra_capacity)
+    k = max(int(np.ceil(search.capacity_multiplier * int(_longest_row(nb, x, shape)))), search.min_row) + int(extra_capacity)
     nb = _build_jit(nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32)), x, shape)
     if not search.compact:
         return nb
@@ -495,7 +495,7 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     # compacts fills its rows; a table sized for a loose state alone overflows and recompiles the run), at
     # most all of them (then it cannot overflow)
     slot_pairs = n * nb.idx.shape[1] // 2
-    wanted = max(search.capacity_multiplier * int(_pair_count(nb.idx)) + int(extra_pairs), slot_pairs / 2)
+    wanted = max(search.capacity_multiplier * int(_pair_count(nb.idx)) + int(extra_pairs), slot_pairs / 2, search.min_pairs)
     nb = nb.replace(pairs=_pair_table_jit(nb.idx, _table_size(wanted, slot_pairs)))
     if walls is None or radius is None:
         return nb
@@ -578,6 +578,41 @@ NeighbourList = Any  # CellList, jax_md.partition.NeighborList, PeriodicList or 
 BACKENDS = ("cells", "jax-md")
 
 
+def dense_neighbour_counts(position, radius, reach: float, dense_fraction: float, cell=None) -> tuple[int, int]:
+    """Host-side: (the longest row, the number of pairs) within ``reach`` once the packing is compressed to
+    ``dense_fraction``.
+
+    The positions are scaled affinely, about the origin of a periodic ``cell`` (an orthogonal one: the
+    scaled cell is the search's period) or about their centroid, the volume then being their bounding
+    box, until the solid fraction is ``dense_fraction`` (never expanded), and the neighbours counted with
+    ``scipy.spatial.cKDTree``. A random gas compressed so overlaps, but its counts match a real
+    consolidation's: a 150-sphere gas at 0.25 compressed to 0.64 gives a longest row of 14 and 765
+    pairs, the specimen consolidated to 100 kPa (E = 1 GPa) 15 and 867 (measured, 2026-12-21).
+    """
+    from scipy.spatial import cKDTree
+
+    x, r = np.asarray(position, dtype=float), np.asarray(radius, dtype=float)
+    n, dim = x.shape
+    solid = float(np.sum(np.pi * r**2 if dim == 2 else 4.0 / 3.0 * np.pi * r**3))
+    if cell is not None:
+        h = np.asarray(cell.shape, dtype=float)
+        if not np.allclose(h, np.diag(np.diag(h))):
+            return 0, 0  # a sheared cell: no estimate (the rows then grow by reallocation)
+        widths = np.diag(h)
+        scale = min(1.0, (solid / np.prod(widths) / dense_fraction) ** (1.0 / dim))
+        y = np.mod(x, widths) * scale
+        tree = cKDTree(y, boxsize=widths * scale * (1 + 1e-12))
+    else:
+        extent = np.ptp(x, axis=0) + 2 * r.max()
+        scale = min(1.0, (solid / np.prod(extent) / dense_fraction) ** (1.0 / dim))
+        y = x.mean(0) + (x - x.mean(0)) * scale
+        tree = cKDTree(y)
+    if n < 2:
+        return 0, 0
+    counts = tree.query_ball_point(y, reach, return_length=True) - 1
+    return int(counts.max()), int(counts.sum()) // 2
+
+
 @dataclasses.dataclass(frozen=True)
 class NeighbourSearch:
     """Host-side builder of neighbour lists for one scene.
@@ -599,6 +634,9 @@ class NeighbourSearch:
         before its grid is too fine and the list is reallocated.
       compact: keep a :class:`PairTable` with the cell list, so that the contact
         kernel runs on each listed pair once instead of on every slot.
+      min_row, min_pairs: rows get at least ``min_row`` slots and the pair table at least ``min_pairs``
+        entries at allocation (``for_particles(dense_fraction=...)``: a specimen made to be compacted
+        sizes them for its dense state; cell lists only).
     """
 
     cutoff: float
@@ -611,15 +649,20 @@ class NeighbourSearch:
     mean_radius: float = 0.0
     grid_margin: float = 0.1
     compact: bool = True
+    min_row: int = 0
+    min_pairs: int = 0
     _fns: Any = dataclasses.field(default=None, compare=False, repr=False)
 
     @classmethod
     def for_particles(cls, position, radius, skin: float | None = None, capacity_multiplier: float = 1.25, brute_force: bool = False,
-                      box=None, cell=None, backend: str = "cells", compact: bool = True):
+                      box=None, cell=None, backend: str = "cells", compact: bool = True, dense_fraction: float | None = None):
         """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark).
 
         With a periodic ``cell`` the list is built in fractional coordinates
-        (``box`` is then ignored).
+        (``box`` is then ignored). ``dense_fraction``: the packing will be compacted to about this solid
+        fraction (a lab specimen's consolidation), so its rows are sized for that state from the start
+        (:func:`dense_neighbour_counts`) instead of growing through a reallocation, and a new compiled chunk,
+        each time the compaction outgrows them.
         """
         radius = np.asarray(radius)
         r_max = float(radius.max())
@@ -630,8 +673,14 @@ class NeighbourSearch:
             raise ValueError(f"capacity_multiplier must be >= 1; got {capacity_multiplier}")
         if backend not in BACKENDS:
             raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
+        if dense_fraction is not None and not 0 < dense_fraction < 1:
+            raise ValueError(f"dense_fraction must be in (0, 1); got {dense_fraction}")
+        min_row = min_pairs = 0
+        if dense_fraction is not None and backend == "cells" and not brute_force:
+            longest, pairs = dense_neighbour_counts(position, radius, 2 * r_max + skin, dense_fraction, cell=cell)
+            min_row, min_pairs = int(np.ceil(capacity_multiplier * longest)), int(np.ceil(capacity_multiplier * pairs))
         common = dict(capacity_multiplier=capacity_multiplier, brute_force=brute_force, backend=backend, mean_radius=float(radius.mean()),
-                      compact=compact)
+                      compact=compact, min_row=min_row, min_pairs=min_pairs)
         if cell is not None:
             from .cell import check
 

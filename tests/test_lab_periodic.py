@@ -11,19 +11,28 @@ P0 = 1.0e5
 @pytest.fixture(scope="module")
 def consolidated():
     system, lab = scenes.periodic_specimen(n=100, dim=3, seed=2, fraction=0.25, young=1e8, friction=0.3)
+    sizes = _list_sizes(lab)
     lab, rec = scenes.consolidate(system, lab, P0, max_rate=20.0, record_every=200, max_steps=60_000)
-    return system, lab, rec
+    return system, lab, rec, sizes
+
+
+def _list_sizes(lab):
+    nb = lab.sim.neighbours
+    return nb.idx.shape[1], nb.pairs.capacity
 
 
 def test_consolidation_reaches_the_target_in_equilibrium(consolidated):
-    _, lab, rec = consolidated
+    _, lab, rec, sizes = consolidated
     np.testing.assert_allclose(np.diagonal(rec["stress"][-1]), P0, rtol=0.01)
     assert rec["unbalanced"][-1] < 0.01
     assert 2 * rec["contacts"][-1] / lab.sim.state.count > 4.0  # a jammed, load-bearing packing
+    # the specimen's list was sized for its consolidated state (DENSE_FRACTION): no reallocation on the way,
+    # so one compiled chunk served the whole consolidation
+    assert _list_sizes(lab) == sizes
 
 
 def test_constant_volume_shearing_keeps_the_volume_and_gives_an_undrained_path(consolidated):
-    system, lab, _ = consolidated
+    system, lab, _, _ = consolidated
     lab, ds = scenes.constant_volume(system, lab, 3e-5 / float(system.dt), 0.03, record_every=200)
     assert np.abs(ds.volumetric_strain.values).max() < 1e-6
     assert float(ds.axial_strain[-1]) == pytest.approx(0.03, rel=0.05)
@@ -32,7 +41,7 @@ def test_constant_volume_shearing_keeps_the_volume_and_gives_an_undrained_path(c
 
 
 def test_oedometric_compression_keeps_the_lateral_strains_zero(consolidated):
-    system, lab, _ = consolidated
+    system, lab, _, _ = consolidated
     lab, ds = scenes.oedometric(system, lab, 3e-5 / float(system.dt), 0.01, record_every=200)
     np.testing.assert_allclose(ds.strain.values[:, :2], 0.0, atol=1e-14)
     sigma = ds.stress.values
@@ -41,7 +50,7 @@ def test_oedometric_compression_keeps_the_lateral_strains_zero(consolidated):
 
 
 def test_simple_shear_holds_the_normal_stress(consolidated):
-    system, lab, _ = consolidated
+    system, lab, _, _ = consolidated
     t0, rate = float(lab.sim.time), 3e-5 / float(system.dt)
     lab, ds = scenes.simple_shear(system, lab, rate, 0.05, normal_stress=P0, record_every=200)
     sigma = ds.stress.values

@@ -127,3 +127,25 @@ def test_shared_rebuild_keeps_one_branch_and_the_results_under_vmap():
     out = jax.jit(vm)(es)
     for k, e in enumerate(es):
         np.testing.assert_allclose(out[k], jax.jit(final)(e), rtol=0, atol=1e-12)
+
+
+@pytest.mark.parametrize("dim", [2, 3])
+def test_dense_neighbour_counts_of_a_compressed_lattice(dim):
+    """A simple cubic (square) lattice of spacing 4r compressed to the touching lattice's fraction (spacing 2r):
+    within reach 2.2r each site has its 2 dim face neighbours (the next, at 2 sqrt(2) r, is out of reach)."""
+    r, m = 1.0, 4
+    sites = np.stack(np.meshgrid(*[np.arange(m)] * dim, indexing="ij"), -1).reshape(-1, dim) * 4.0 + 2.0
+    touching = np.pi / 4 if dim == 2 else np.pi / 6
+    cell = Cell.create([4.0 * m] * dim)
+    assert nl.dense_neighbour_counts(sites, np.full(len(sites), r), 2.2 * r, touching, cell=cell) == (2 * dim, dim * len(sites))
+    # a free packing is compressed about its centroid: the interior sites keep all their face neighbours
+    # (volume: the bounding box, side 4 (m - 1) + 2 r = 2 (2 m - 1) r; halved to the touching spacing 2 r)
+    longest, pairs = nl.dense_neighbour_counts(sites, np.full(len(sites), r), 2.2 * r, touching * (2 * m / (2 * m - 1)) ** dim)
+    assert longest == 2 * dim and pairs == dim * m ** (dim - 1) * (m - 1)
+    # already denser than the target: counted as it is (never expanded), i.e. nothing within reach at spacing 4r
+    assert nl.dense_neighbour_counts(sites, np.full(len(sites), r), 2.2 * r, 1e-3, cell=cell) == (0, 0)
+    search = jd.NeighbourSearch.for_particles(sites, np.full(len(sites), r), skin=0.2 * r, cell=cell, dense_fraction=touching)
+    assert search.min_row == int(np.ceil(1.25 * 2 * dim)) and search.min_pairs == int(np.ceil(1.25 * dim * len(sites)))
+    assert search.allocate(jnp.asarray(sites), cell=cell).idx.shape[1] == search.min_row  # a loose lattice gets the dense rows
+    with pytest.raises(ValueError, match="dense_fraction"):
+        jd.NeighbourSearch.for_particles(sites, np.full(len(sites), r), cell=cell, dense_fraction=1.2)

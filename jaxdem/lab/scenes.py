@@ -40,6 +40,9 @@ from .quasistatic import scale_density
 from .results import to_dataset
 from .runner import begin, converged, run_stage
 
+# random close packing (jamming) of spheres and of disks (O'Hern, Silbert, Liu & Nagel 2003): a consolidated
+# specimen is about this dense, and its neighbour rows are sized for it from the start
+DENSE_FRACTION = {2: 0.84, 3: 0.64}
 DEFAULTS = {"radius": 1e-3, "width": 0.2, "young": 1e9, "poisson": 0.3, "density": 2650.0, "friction": 0.5, "restitution": 0.5}
 
 
@@ -64,7 +67,7 @@ def periodic_specimen(n: int = 500, dim: int = 3, seed: int = 0, fraction: float
     cell = Cell.create([side] * dim)
     state = scale_density(State.create(x, r, mats, cell=cell), density_scaling)
     system = _system(mats, state, dt_fraction, damping, density_scaling)
-    sim = init(system, state, NeighbourSearch.for_particles(x, r, cell=cell, capacity_multiplier=1.5))
+    sim = init(system, state, NeighbourSearch.for_particles(x, r, cell=cell, capacity_multiplier=1.5, dense_fraction=DENSE_FRACTION[dim]))
     return system, begin(system, sim)
 
 
@@ -77,7 +80,8 @@ def box_specimen(n: int = 300, dim: int = 3, seed: int = 0, fraction: float = 0.
     mats = Materials.create([p["young"], np.inf], p["poisson"], p["density"], friction=mu, restitution=p["restitution"])
     state = scale_density(State.create(x, r, mats, walls=box_walls(np.zeros(dim), np.full(dim, side), material=1)), density_scaling)
     system = _system(mats, state, dt_fraction, damping, density_scaling)
-    sim = init(system, state, NeighbourSearch.for_particles(x, r, capacity_multiplier=1.5, box=np.full(dim, 1.2 * side)))
+    sim = init(system, state, NeighbourSearch.for_particles(x, r, capacity_multiplier=1.5, box=np.full(dim, 1.2 * side),
+                                                          dense_fraction=DENSE_FRACTION[dim]))
     return system, begin(system, sim)
 
 

@@ -525,7 +525,7 @@ def compact_periodic(system: System, state: State, stress: float, friction: floa
     """
     from ..damping import LocalDamping
     from ..lab.runner import begin
-    from ..lab.scenes import consolidate
+    from ..lab.scenes import DENSE_FRACTION, consolidate
 
     if state.cell is None:
         raise ValueError("compact_periodic needs a periodic State.cell (State.create(..., cell=jaxdem.Cell.create(sides))); "
@@ -537,7 +537,8 @@ def compact_periodic(system: System, state: State, stress: float, friction: floa
     if damping is not None:
         system = system.replace(damping=LocalDamping(damping))
     if search is None:
-        search = NeighbourSearch.for_particles(state.position, state.radius, cell=state.cell, capacity_multiplier=1.5)
+        search = NeighbourSearch.for_particles(state.position, state.radius, cell=state.cell, capacity_multiplier=1.5,
+                                               dense_fraction=DENSE_FRACTION[state.dim])  # sized for the compacted state
     lab = begin(system, init(system, state, search))
     lab, rec = consolidate(system, lab, stress, friction=friction, max_rate=strain_per_step / float(system.dt),
                            record_every=record_every, max_steps=max_steps, tolerance=tolerance)
