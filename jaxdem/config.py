@@ -791,8 +791,9 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
         return n
 
     if cfg.lab is not None:
-        # an isotropic stage compacts the gas: its rows and pair table are sized for the dense state from the start
-        dense = DENSE_FRACTION[dim] if any(s.test == "isotropic" for s in cfg.lab.stages) else None
+        # an isotropic stage compacts the gas: in a periodic cell its rows and pair table are sized for the dense
+        # state from the start (not in a wall box: see lab.scenes.box_specimen)
+        dense = DENSE_FRACTION[dim] if cell is not None and any(s.test == "isotropic" for s in cfg.lab.stages) else None
         search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
                                                capacity_multiplier=max(cfg.neighbours.capacity_multiplier, 1.5), dense_fraction=dense)
         return Scene(cfg, system, state, search, [], cfg.lab.record_every)

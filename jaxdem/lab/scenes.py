@@ -80,8 +80,9 @@ def box_specimen(n: int = 300, dim: int = 3, seed: int = 0, fraction: float = 0.
     mats = Materials.create([p["young"], np.inf], p["poisson"], p["density"], friction=mu, restitution=p["restitution"])
     state = scale_density(State.create(x, r, mats, walls=box_walls(np.zeros(dim), np.full(dim, side), material=1)), density_scaling)
     system = _system(mats, state, dt_fraction, damping, density_scaling)
-    sim = init(system, state, NeighbourSearch.for_particles(x, r, capacity_multiplier=1.5, box=np.full(dim, 1.2 * side),
-                                                          dense_fraction=DENSE_FRACTION[dim]))
+    sim = init(system, state, NeighbourSearch.for_particles(x, r, capacity_multiplier=1.5, box=np.full(dim, 1.2 * side)))
+    # (no dense_fraction: in a small box the walls keep the packing looser than random close packing, and the
+    # estimate sized a 120-sphere specimen's tables 2.4x what its consolidation needed; they grow by reallocation)
     return system, begin(system, sim)
 
 
