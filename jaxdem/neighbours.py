@@ -591,9 +591,13 @@ def dense_neighbour_counts(position, radius, reach: float, dense_fraction: float
     """
     from scipy.spatial import cKDTree
 
+    from .specimen.generate import solid_volume
+
     x, r = np.asarray(position, dtype=float), np.asarray(radius, dtype=float)
     n, dim = x.shape
-    solid = float(np.sum(np.pi * r**2 if dim == 2 else 4.0 / 3.0 * np.pi * r**3))
+    if n < 2:
+        return 0, 0
+    solid = solid_volume(r, dim)
     if cell is not None:
         h = np.asarray(cell.shape, dtype=float)
         if not np.allclose(h, np.diag(np.diag(h))):
@@ -607,8 +611,6 @@ def dense_neighbour_counts(position, radius, reach: float, dense_fraction: float
         scale = min(1.0, (solid / np.prod(extent) / dense_fraction) ** (1.0 / dim))
         y = x.mean(0) + (x - x.mean(0)) * scale
         tree = cKDTree(y)
-    if n < 2:
-        return 0, 0
     counts = tree.query_ball_point(y, reach, return_length=True) - 1
     return int(counts.max()), int(counts.sum()) // 2
 

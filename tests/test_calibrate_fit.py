@@ -160,7 +160,6 @@ def test_broyden_secant_fit_reaches_the_optimum_with_fewer_jacobians():
         calibrate(model, space, [curve], method="gauss-newton", jacobian_update="bfgs")
 
 
-
 def test_a_secant_fit_compiles_its_jacobian_program_once():
     """The covariance at a secant fit's optimum needs an exact Jacobian: the fit's own compiled Jacobian program
     gives it (a fresh ``jacfwd`` wrapper would compile it again: on a lab rollout, the costliest compilation)."""
@@ -176,10 +175,10 @@ def test_a_secant_fit_compiles_its_jacobian_program_once():
         xs = jnp.asarray(x)
         return {"y": (xs, theta["a"] * jnp.exp(-theta["b"] * xs))}
 
-    wrappers, compiled = [], []
+    wrappers, compiled, listening = [], [], [True]
     original = fit_module.jacobian_and_residual
     monitoring.register_event_duration_secs_listener(
-        lambda event, duration, **kw: compiled.append(1) if event == "/jax/core/compile/backend_compile_duration" else None)
+        lambda event, duration, **kw: compiled.append(1) if listening and event == "/jax/core/compile/backend_compile_duration" else None)
     try:
         fit_module.jacobian_and_residual = lambda fn: wrappers.append(fn) or original(fn)
         # stopped after accepted secant steps: its last J is an update, so the optimum needs an exact one
@@ -191,6 +190,8 @@ def test_a_secant_fit_compiles_its_jacobian_program_once():
     assert len(wrappers) == 1, "one Jacobian program per fit, the final (exact) Jacobian included"
     assert result.evaluations["jacobian"] >= 2 and result.evaluations["forward"] == 3  # exact Js at the start and the end
     assert len(compiled) > n_fit and again[0].shape == (20, 2)  # (a fresh wrapper does compile: the count sees it)
+    listening.clear()  # the listener cannot be removed: it stops counting
+
 
 def test_written_out_dot_has_the_reduction_tangent():
     from jaxdem.contact.geometry import dot
