@@ -4,9 +4,9 @@
     python experiments/memory_benchmark.py 8 --steps 1000 --no-peers
 
 Each configuration runs in a fresh process, so its peak resident set size
-(``ru_maxrss``) is its own. jaxdem: the settle scene sized exactly as
-``settle_benchmark.py`` sizes it (16 slots per row, a pair table of 4N, a wall
-table of N), compiled and run for ``--steps`` steps (the peak is reached at
+(``ru_maxrss``) is its own. jaxdem: the settle scene sized as
+``settle_benchmark.py`` sized it until 2026-12-21 (16 slots per row, a pair table of 4N, a wall
+table of N; it now asks for 3.5 N and 0.35 N), compiled and run for ``--steps`` steps (the peak is reached at
 allocation and compilation; the list does not grow afterwards). Reported: the
 process's resident set after ``import jax, jaxdem`` (the runtime's baseline),
 its peak, the bytes of the simulation state (every leaf of the SimState:

@@ -47,15 +47,15 @@ def summarize(state, width):
     )
 
 
-def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs: float = 4.0, wall_pairs: float = 1.0):
+def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs: float = 3.5, wall_pairs: float = 0.35):
     dtype = jnp.float64 if precision == 64 else jnp.float32
-    system, state, search = scenes.settle(a, dtype=dtype)
+    # size the list once for the settled pack instead of overflowing as it forms (LIGGGHTS' neigh_modify): 16
+    # slots per row, 3.5 listed pairs per particle in the compact pair table (the settled 8k pack lists 3.39 N), and
+    # 0.35 N particle-wall pairs within the skin (0.28 N at the start, 0.19 N settled); a table that overflows is
+    # reallocated and its chunk re-run (in the loop time; the row's P and Q then differ from the request)
+    n = 2 * a**3
+    system, state, search = scenes.settle(a, dtype=dtype, row_capacity=capacity, pair_capacity=int(pairs * n), wall_capacity=int(wall_pairs * n))
     sim = jd.init(system, state, search)
-    # size the list once for the settled pack instead of overflowing as it forms: ~16 slots per row, ~3.2
-    # listed pairs per particle (the compact pair table), and at most one wall within the skin per particle
-    n = state.count
-    k0, p0, q0 = sim.neighbours.idx.shape[1], sim.neighbours.pairs.capacity, sim.neighbours.walls.capacity
-    sim = simulate.reallocate(sim, max(capacity - k0, 0), max(int(pairs * n) - p0, 0), max(int(wall_pairs * n) - q0, 0))
     # compile time: the chunk compiled ahead of time on its own
     t0 = time.perf_counter()
     simulate._chunk.lower(system, sim, n_records=1, every=chunk, fields=(), n_run=1).compile()
@@ -84,8 +84,8 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--chunk", type=int, default=1_000)
     p.add_argument("--capacity", type=int, default=16, help="row slots K of the neighbour list")
-    p.add_argument("--pairs", type=float, default=4.0, help="pair-table capacity per particle")
-    p.add_argument("--wall-pairs", type=float, default=1.0, help="wall-table capacity per particle")
+    p.add_argument("--pairs", type=float, default=3.5, help="pair-table capacity per particle")
+    p.add_argument("--wall-pairs", type=float, default=0.35, help="wall-table capacity per particle")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "settle.jsonl"))
     args = p.parse_args(argv)
     for a in args.sizes:

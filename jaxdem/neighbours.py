@@ -495,15 +495,23 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     # compacts fills its rows; a table sized for a loose state alone overflows and recompiles the run), at
     # most all of them (then it cannot overflow)
     slot_pairs = n * nb.idx.shape[1] // 2
-    wanted = max(search.capacity_multiplier * int(_pair_count(nb.idx)) + int(extra_pairs), slot_pairs / 2, search.min_pairs)
-    nb = nb.replace(pairs=_pair_table_jit(nb.idx, _table_size(wanted, slot_pairs)))
+    listed = int(_pair_count(nb.idx))
+    if search.pair_capacity and listed + int(extra_pairs) <= search.pair_capacity:
+        capacity = min(search.pair_capacity, slot_pairs)  # the scene's own size, while it holds today's pairs
+    else:
+        wanted = max(search.capacity_multiplier * listed + int(extra_pairs), slot_pairs / 2, search.min_pairs)
+        capacity = _table_size(wanted, slot_pairs)
+    nb = nb.replace(pairs=_pair_table_jit(nb.idx, capacity))
     if walls is None or radius is None:
         return nb
     position = jnp.asarray(position)
     near = int(_near_wall_count(position, radius, walls, search.skin))
-    # at least one pair per particle (walls that close in on a packing bring particles near; a small packing
-    # in a box has most of its particles by a wall), in steps of N / 8, at most every particle-wall pair
-    capacity = _table_size(max(search.capacity_multiplier * near + int(extra_walls), n), n * walls.count, scale=n)
+    if search.wall_capacity and near + int(extra_walls) <= search.wall_capacity:
+        capacity = min(search.wall_capacity, n * walls.count)  # the scene's own size, while it holds today's pairs
+    else:
+        # at least one pair per particle (walls that close in on a packing bring particles near; a small packing
+        # in a box has most of its particles by a wall), in steps of N / 8, at most every particle-wall pair
+        capacity = _table_size(max(search.capacity_multiplier * near + int(extra_walls), n), n * walls.count, scale=n)
     return nb.replace(walls=_wall_table_jit(position, radius, walls, search.skin, capacity))
 
 
@@ -639,6 +647,12 @@ class NeighbourSearch:
       min_row, min_pairs: rows get at least ``min_row`` slots and the pair table at least ``min_pairs``
         entries at allocation (``for_particles(dense_fraction=...)``: a specimen made to be compacted
         sizes them for its dense state; cell lists only).
+      pair_capacity, wall_capacity: the sizes of the pair and the wall table the scene asks for (0: the
+        heuristic sizes). An allocation uses them exactly, below the heuristic floors (half the slots' pairs,
+        one wall pair per particle), whenever they hold today's pairs; a table that overflows them is
+        reallocated by the usual rule. A contact model runs on every entry of its table, so a table sized
+        for the scene's densest state instead of the floors is faster (the 8,192-sphere settled pack:
+        3.5 N pairs and 0.35 N wall pairs instead of 4 N and N, 1.98 -> 1.56 ms per step; docs/performance.md).
     """
 
     cutoff: float
@@ -653,11 +667,14 @@ class NeighbourSearch:
     compact: bool = True
     min_row: int = 0
     min_pairs: int = 0
+    pair_capacity: int = 0
+    wall_capacity: int = 0
     _fns: Any = dataclasses.field(default=None, compare=False, repr=False)
 
     @classmethod
     def for_particles(cls, position, radius, skin: float | None = None, capacity_multiplier: float = 1.25, brute_force: bool = False,
-                      box=None, cell=None, backend: str = "cells", compact: bool = True, dense_fraction: float | None = None):
+                      box=None, cell=None, backend: str = "cells", compact: bool = True, dense_fraction: float | None = None,
+                      row_capacity: int | None = None, pair_capacity: int | None = None, wall_capacity: int | None = None):
         """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark).
 
         With a periodic ``cell`` the list is built in fractional coordinates
@@ -665,6 +682,12 @@ class NeighbourSearch:
         fraction (a lab specimen's consolidation), so its rows are sized for that state from the start
         (:func:`dense_neighbour_counts`) instead of growing through a reallocation, and a new compiled chunk,
         each time the compaction outgrows them.
+
+        ``row_capacity``, ``pair_capacity``, ``wall_capacity``: sizes for the scene's densest state, known from
+        a previous run (as LIGGGHTS' ``neigh_modify one`` / ``page``): at least ``row_capacity`` slots per row,
+        and tables of exactly ``pair_capacity`` pairs and ``wall_capacity`` particle-wall pairs while they hold
+        the listed ones (cell lists only). A state that outgrows them is reallocated as usual, so a size that is
+        too small costs a reallocation, never a contact.
         """
         radius = np.asarray(radius)
         r_max = float(radius.max())
@@ -677,12 +700,17 @@ class NeighbourSearch:
             raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
         if dense_fraction is not None and not 0 < dense_fraction < 1:
             raise ValueError(f"dense_fraction must be in (0, 1); got {dense_fraction}")
+        for name, value in (("row_capacity", row_capacity), ("pair_capacity", pair_capacity), ("wall_capacity", wall_capacity)):
+            if value is not None and (int(value) != value or value < 1):
+                raise ValueError(f"{name} must be a positive integer; got {value!r}")
         min_row = min_pairs = 0
         if dense_fraction is not None and backend == "cells" and not brute_force:
             longest, pairs = dense_neighbour_counts(position, radius, 2 * r_max + skin, dense_fraction, cell=cell)
             min_row, min_pairs = int(np.ceil(capacity_multiplier * longest)), int(np.ceil(capacity_multiplier * pairs))
+        min_row = max(min_row, int(row_capacity or 0))
         common = dict(capacity_multiplier=capacity_multiplier, brute_force=brute_force, backend=backend, mean_radius=float(radius.mean()),
-                      compact=compact, min_row=min_row, min_pairs=min_pairs)
+                      compact=compact, min_row=min_row, min_pairs=min_pairs, pair_capacity=int(pair_capacity or 0),
+                      wall_capacity=int(wall_capacity or 0))
         if cell is not None:
             from .cell import check
 

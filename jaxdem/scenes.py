@@ -45,11 +45,14 @@ def settle_box(a: int) -> list[float]:
     return [width, width, 2 * a * SETTLE_SPACING]
 
 
-def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool = False, skin: float = 2.0e-4, capacity_multiplier: float = 1.25):
+def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool = False, skin: float = 2.0e-4, capacity_multiplier: float = 1.25,
+           row_capacity: int | None = None, pair_capacity: int | None = None, wall_capacity: int | None = None):
     """The settle benchmark: a x a x 2a spheres falling into an open box (N = 2 a^3).
 
     Hertz + Mindlin with history, E = 5 MPa, nu = 0.3, e = 0.5, mu = 0.5,
-    walls of the same material, g = -9.81 z, dt = 1e-5 s, skin 0.2 R.
+    walls of the same material, g = -9.81 z, dt = 1e-5 s, skin 0.2 R. ``row_capacity``, ``pair_capacity``,
+    ``wall_capacity``: the neighbour list's sizes (:meth:`NeighbourSearch.for_particles`; default: grown
+    as the pack forms).
     """
     pos, vel, width = settle_lattice(a)
     mats = Materials.create(5.0e6, 0.3, SETTLE_DENSITY, friction=0.5, restitution=0.5)
@@ -57,7 +60,8 @@ def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool
     state = State.create(jnp.asarray(pos, dtype), SETTLE_RADIUS, mats, velocity=jnp.asarray(vel, dtype), walls=walls)
     state = _cast(state, dtype)
     system = System(ContactModel(Hertz(), Mindlin()), _cast(mats, dtype), jnp.asarray(dt, dtype), gravity=jnp.asarray([0.0, 0.0, -9.81], dtype), track_energy=track_energy)
-    search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=settle_box(a))
+    search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=settle_box(a),
+                                           row_capacity=row_capacity, pair_capacity=pair_capacity, wall_capacity=wall_capacity)
     return system, state, search
 
 
