@@ -27,6 +27,7 @@ import numpy as np
 
 import jaxdem as jd
 import jaxdem.analysis as da
+from _machine import cpu_model
 
 ROOT = Path(__file__).resolve().parents[1]
 R = 1.0e-3
@@ -102,7 +103,7 @@ def main(argv=None):
         print(f"{seconds:8.2f} s  {name}", flush=True)
     total = sum(s for _, s in rows)
     z = float(da.coordination(f).Z[-1])
-    machine = f"{_cpu_model()}, {_cpu_count()} cores ({platform.system()}), Python {platform.python_version()}, NumPy {np.__version__}"
+    machine = f"{cpu_model()}, {_cpu_count()} cores ({platform.system()}), Python {platform.python_version()}, NumPy {np.__version__}"
     lines = [
         "# Analysis performance",
         "",
@@ -133,16 +134,6 @@ def main(argv=None):
 
 def _geometry(f):
     return f.branch, f.normal, f.arm, f.unique, f.normal_force
-
-
-def _cpu_model():
-    try:
-        for line in Path("/proc/cpuinfo").read_text().splitlines():
-            if line.startswith("model name"):
-                return line.split(":", 1)[1].strip()
-    except OSError:
-        pass
-    return platform.processor() or platform.machine()
 
 
 def _load():

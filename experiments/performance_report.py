@@ -14,6 +14,8 @@ import platform
 import re
 from pathlib import Path
 
+from _machine import cpu_model
+
 HERE = Path(__file__).parent
 
 
@@ -40,7 +42,7 @@ def main():
         "LIGGGHTS-PUBLIC 3.8.0 (Debian package, one process): `python experiments/peers.py 8 16`; this page: "
         "`python experiments/performance_report.py`.",
         "",
-        f"Machine: this project's CI-class machine, 2 vCPUs ({platform.processor() or platform.machine()}, Intel Xeon), no GPU, "
+        f"Machine: this project's CI-class machine, 2 vCPUs ({platform.machine()}, {cpu_model()}), no GPU, "
         f"jax on CPU; the runs one after the other, measured on {', '.join(dates)} (the latest run of each code, size and precision; "
         "the raw rows, with their dates, are in experiments/results/settle.jsonl and peers.jsonl).",
         "",

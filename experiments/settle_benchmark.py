@@ -47,10 +47,11 @@ def summarize(state, width):
     )
 
 
-def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs: float = 3.5, wall_pairs: float = 0.35):
+def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs: float = 3.75, wall_pairs: float = 0.35):
     dtype = jnp.float64 if precision == 64 else jnp.float32
     # size the list once for the settled pack instead of overflowing as it forms (LIGGGHTS' neigh_modify): 16
-    # slots per row, 3.5 listed pairs per particle in the compact pair table (the settled 8k pack lists 3.39 N), and
+    # slots per row, 3.75 listed pairs per particle in the compact pair table (the settled 8k pack lists 3.39-3.42 N; the
+    # 31k pack, coordination 4.77 against 4.57, ~3.5 N), and
     # 0.35 N particle-wall pairs within the skin (0.28 N at the start, 0.19 N settled); a table that overflows is
     # reallocated and its chunk re-run (in the loop time; the row's P and Q then differ from the request)
     n = 2 * a**3
@@ -84,7 +85,7 @@ def main(argv=None):
     p.add_argument("--steps", type=int, default=20_000)
     p.add_argument("--chunk", type=int, default=1_000)
     p.add_argument("--capacity", type=int, default=16, help="row slots K of the neighbour list")
-    p.add_argument("--pairs", type=float, default=3.5, help="pair-table capacity per particle")
+    p.add_argument("--pairs", type=float, default=3.75, help="pair-table capacity per particle")
     p.add_argument("--wall-pairs", type=float, default=0.35, help="wall-table capacity per particle")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "settle.jsonl"))
     args = p.parse_args(argv)

@@ -133,6 +133,47 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
     return c, system.materials.pair(state.material[i], state.material[j])
 
 
+#: pairs per block of a pair table evaluated block by block (:func:`_pairs_in_blocks`)
+PAIR_BLOCK = 32768
+
+
+def _listed_pair_model(system, state: State, idx: Array, slot: Array, history: Array, dt):
+    """The model on the pairs of flat slots ``slot``: (output seen from i, torque about j or None, listed, i, j)."""
+    listed, i, j, _ = _pair_indices(idx, slot)
+    c, mat = _pairs_of(system, state, listed, i, j)
+
+    def model(c, mat, history):
+        out = system.model(c, mat, history, dt)
+        if not system.model.needs_rotation:
+            return out, None
+        return out, (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
+
+    out, torque_j = evaluated_once(model, (c, mat, history), slot[0])
+    return out, torque_j, listed, i, j
+
+
+def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt):
+    """:func:`_listed_pair_model` on a table of more than :data:`PAIR_BLOCK` pairs, block by block (``lax.map``).
+
+    XLA:CPU splits the law into a few dozen loop fusions, each reading several per-pair intermediates
+    that the one before wrote. On a table of 117k pairs (the 31k settle) those arrays no longer stay in
+    cache: the 8k step costs 1.3 ms for 28k pairs, the 31k step 10.3 ms for 112k. Evaluated in blocks of
+    32,768 pairs (the gathers, the geometry and the law of one block, then the next), the 31k step took
+    8.3-8.8 ms against 10.3-11.0 (float32, in-process A/B); smaller blocks cost more in per-kernel overhead
+    than they save (8k, blocks of 8,192: 1.9 against 1.3 ms), so a table of one block is evaluated whole.
+    The table is padded to whole blocks (padding pairs are not listed) and the outputs cut back to it.
+    """
+    p = slot.shape[0]
+    blocks = -(-p // PAIR_BLOCK)
+    if blocks <= 1:
+        return _listed_pair_model(system, state, idx, slot, history, dt)
+    pad = blocks * PAIR_BLOCK - p
+    slot = jnp.pad(slot, (0, pad), constant_values=idx.size).reshape(blocks, PAIR_BLOCK)
+    history = jnp.pad(history, ((0, pad),) + ((0, 0),) * (history.ndim - 1)).reshape((blocks, PAIR_BLOCK) + history.shape[1:])
+    per_block = jax.lax.map(lambda a: _listed_pair_model(system, state, idx, a[0], a[1], dt), (slot, history))
+    return jax.tree.map(lambda a: a.reshape((blocks * PAIR_BLOCK,) + a.shape[2:])[:p], per_block)
+
+
 def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) -> tuple[ContactOutput, PairContacts, Array, Array]:
     """The contact model once per listed pair (a :class:`~jaxdem.neighbours.PairTable`).
 
@@ -151,16 +192,7 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     """
     _check_layout(history, True)
     n = idx.shape[0]
-    listed, i, j, _ = _pair_indices(idx, pairs.slot)
-    c, mat = _pairs_of(system, state, listed, i, j)
-
-    def model(c, mat, history):
-        out = system.model(c, mat, history, dt)
-        if not system.model.needs_rotation:
-            return out, None
-        return out, (state.radius[i] + state.radius[j] - c.overlap - c.arm)[..., None] * cross(c.normal, out.force)
-
-    out, torque_j = evaluated_once(model, (c, mat, history), pairs.slot[0])
+    out, torque_j, listed, i, j = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt)
     odd = lambda a: nl.spread_pairs(pairs, a, -a)
     even = lambda a: nl.spread_pairs(pairs, a, a)
     ends = jnp.concatenate([i, j])

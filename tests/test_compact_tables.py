@@ -252,3 +252,31 @@ def test_requested_table_sizes_are_used_below_the_floors_and_outgrown_by_realloc
     for bad in (dict(pair_capacity=0), dict(wall_capacity=2.5), dict(row_capacity=-3)):
         with pytest.raises(ValueError, match=next(iter(bad))):
             jd.NeighbourSearch.for_particles(state.position, state.radius, **bad)
+
+
+def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluation(monkeypatch):
+    """A pair table longer than ``forces.PAIR_BLOCK`` is evaluated block by block (``lax.map``, padded to whole
+    blocks): the same trajectory, per-pair history and gradient as one evaluation of the whole table."""
+    system, state = _scene(3, n=40, seed=3, lid_speed=0.5)
+    sim = _pair(system, state, True)
+    capacity = sim.neighbours.pairs.capacity
+    young = jnp.log(system.materials.young)
+
+    def run(block):
+        monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+
+        def loss(log_e):  # a new function per block size: traced afresh
+            end = simulate.rollout(system.replace(materials=system.materials.replace(young=jnp.exp(log_e))), sim, 40)
+            return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force), end
+
+        return jax.jit(jax.value_and_grad(loss, has_aux=True))(young)
+
+    (_, whole), g_whole = run(capacity)
+    (_, blocked), g_blocked = run(capacity // 3 + 1)  # three blocks, the last one padded
+    assert capacity % (capacity // 3 + 1) != 0
+    assert int(np.sum(np.asarray(whole.neighbours.pairs.slot) < whole.neighbours.idx.size)) > 0
+    assert float(np.abs(np.asarray(whole.history)).max()) > 0, "no tangential history: the test tests nothing"
+    np.testing.assert_allclose(blocked.state.position, whole.state.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(blocked.history, whole.history, rtol=0, atol=1e-18)
+    np.testing.assert_allclose(g_blocked, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
+    assert float(np.abs(g_whole).max()) > 0
