@@ -133,8 +133,10 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
     return c, system.materials.pair(state.material[i], state.material[j])
 
 
-#: pairs per block of a pair table evaluated block by block (:func:`_pairs_in_blocks`)
+#: pairs per block of a pair table evaluated block by block (:func:`_pairs_in_blocks`), and the precisions it is
+#: done in (float64 gained nothing: 12.4 ms per step whole against 12.6-12.8 in blocks, the 31k settle)
 PAIR_BLOCK = 32768
+PAIR_BLOCK_DTYPES = ("float32",)
 
 
 def _listed_pair_model(system, state: State, idx: Array, slot: Array, history: Array, dt):
@@ -160,12 +162,13 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     cache: the 8k step costs 1.3 ms for 28k pairs, the 31k step 10.3 ms for 112k. Evaluated in blocks of
     32,768 pairs (the gathers, the geometry and the law of one block, then the next), the 31k step took
     8.3-8.8 ms against 10.3-11.0 (float32, in-process A/B); smaller blocks cost more in per-kernel overhead
-    than they save (8k, blocks of 8,192: 1.9 against 1.3 ms), so a table of one block is evaluated whole.
+    than they save (8k, blocks of 8,192: 1.9 against 1.3 ms), so a table of one block is evaluated whole,
+    and so is a float64 table (no gain measured: :data:`PAIR_BLOCK_DTYPES`).
     The table is padded to whole blocks (padding pairs are not listed) and the outputs cut back to it.
     """
     p = slot.shape[0]
     blocks = -(-p // PAIR_BLOCK)
-    if blocks <= 1:
+    if blocks <= 1 or state.position.dtype.name not in PAIR_BLOCK_DTYPES:
         return _listed_pair_model(system, state, idx, slot, history, dt)
     pad = blocks * PAIR_BLOCK - p
     slot = jnp.pad(slot, (0, pad), constant_values=idx.size).reshape(blocks, PAIR_BLOCK)

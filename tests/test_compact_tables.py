@@ -264,11 +264,15 @@ def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluat
 
     def run(block):
         monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+        monkeypatch.setattr(forces, "PAIR_BLOCK_DTYPES", ("float32", "float64"))
 
         def loss(log_e):  # a new function per block size: traced afresh
             end = simulate.rollout(system.replace(materials=system.materials.replace(young=jnp.exp(log_e))), sim, 40)
             return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force), end
 
+        blocked = "scan" in str(jax.make_jaxpr(lambda h: forces._pairs_in_blocks(system, sim.state, sim.neighbours.idx, sim.neighbours.pairs.slot,
+                                                                                  h, system.dt))(sim.history))
+        assert blocked == (block < capacity)
         return jax.jit(jax.value_and_grad(loss, has_aux=True))(young)
 
     (_, whole), g_whole = run(capacity)
