@@ -229,24 +229,23 @@ def test_runner_with_rebuilds_between_steps_equals_the_scanned_step(compact):
     np.testing.assert_allclose(a.state.force, b.state.force, rtol=0, atol=1e-9 * float(np.abs(b.state.force).max()))
 
 
-def test_requested_table_sizes_are_used_below_the_floors_and_outgrown_by_reallocation():
-    """A scene's own table sizes replace the heuristic floors while they hold today's pairs; a run that outgrows
-    them reallocates and gives the trajectory of a run with room to spare."""
-    system, state = _scene(3, n=100, seed=5, lid_speed=2.0)
-    system = system.replace(dt=jnp.asarray(2e-6))
-    centre = state.position.mean(0)
-    state = state.replace(velocity=(state.position - centre) * 50.0)  # flying apart: to the walls, and piling up there
-    roomy = _pair(system, state, False, capacity_multiplier=4.0)
+def test_requested_table_sizes_are_used_below_the_floors_and_outgrown_by_the_usual_rule():
+    """A scene's own table sizes replace the heuristic floors while they hold today's pairs (plus the extra a
+    reallocation asks for); past them an allocation takes the usual rule, so an overflow still grows the table
+    (the runner's recovery itself: test_table_overflow_is_recovered_without_losing_steps)."""
+    system, state = _scene(3, n=100, seed=5)
     default = _pair(system, state, True)
     listed = int(np.sum(np.asarray(default.neighbours.pairs.slot) < default.neighbours.idx.size))
     near = int(np.sum(np.asarray(default.neighbours.walls.particle) < state.count))
     sized = _pair(system, state, True, pair_capacity=listed + 1, wall_capacity=near + 1)
     assert sized.neighbours.pairs.capacity == listed + 1 < default.neighbours.pairs.capacity
     assert sized.neighbours.walls.capacity == near + 1 < default.neighbours.walls.capacity
-    sized, ta = jd.run(system, sized, 1000, record_every=250, record=("position",))
-    roomy, tb = jd.run(system, roomy, 1000, record_every=250, record=("position",))
-    assert sized.neighbours.pairs.capacity > listed + 1 and sized.neighbours.walls.capacity > near + 1, "no table outgrew its size"
-    np.testing.assert_allclose(ta["position"], tb["position"], rtol=0, atol=1e-12)
+    np.testing.assert_array_equal(np.asarray(sized.neighbours.pairs.slot)[:listed], np.asarray(default.neighbours.pairs.slot)[:listed])
+    # what the runner asks for after an overflow (neighbours.grown_capacity): the full capacity more
+    grown = simulate.reallocate(sized, 0, sized.neighbours.pairs.capacity, sized.neighbours.walls.capacity)
+    roomy = simulate.reallocate(default, 0, sized.neighbours.pairs.capacity, sized.neighbours.walls.capacity)
+    assert grown.neighbours.pairs.capacity == roomy.neighbours.pairs.capacity > listed + 1
+    assert grown.neighbours.walls.capacity == roomy.neighbours.walls.capacity > near + 1
     wider = _pair(system, state, True, pair_capacity=10 * listed)  # a size above today's need is used as it is
     assert wider.neighbours.pairs.capacity == min(10 * listed, state.count * wider.neighbours.idx.shape[1] // 2)
     for bad in (dict(pair_capacity=0), dict(wall_capacity=2.5), dict(row_capacity=-3)):
