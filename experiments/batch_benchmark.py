@@ -45,7 +45,7 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxdem as jd  # noqa: E402
-from jaxdem import scenes, simulate  # noqa: E402
+from jaxdem import scenes  # noqa: E402
 from jaxdem.calibrate.sweep import _batched  # noqa: E402  (the batched function sweep() compiles)
 
 HERE = Path(__file__).resolve().parent
@@ -68,12 +68,12 @@ def machine() -> str:
 
 def run_jaxdem(steps: int, precision: int, capacity: int = 16) -> dict:
     dtype = jnp.float64 if precision == 64 else jnp.float32
-    system, state, search = scenes.settle(A, dtype=dtype)
+    # sized once for what these steps need (a batch cannot reallocate: an overflow is an error below): K slots,
+    # 2.5 N pairs and 0.75 N wall pairs (the 1k scene lists 1.3-1.6 N pairs and 0.45-0.56 N wall pairs in its
+    # first 2,000 steps; until 2026-12-21 4 N and N, sized for the settled pack)
+    n = 2 * A**3
+    system, state, search = scenes.settle(A, dtype=dtype, row_capacity=capacity, pair_capacity=int(2.5 * n), wall_capacity=int(0.75 * n))
     sim = jd.init(system, state, search)
-    # sized once for the settled pack (settle_benchmark.py does the same): K slots, 4 N pairs, N wall pairs
-    n = state.count
-    k0, p0, q0 = sim.neighbours.idx.shape[1], sim.neighbours.pairs.capacity, sim.neighbours.walls.capacity
-    sim = simulate.reallocate(sim, max(capacity - k0, 0), max(4 * n - p0, 0), max(n - q0, 0))
 
     def run(theta, _):
         mats = system.materials
