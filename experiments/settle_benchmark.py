@@ -51,7 +51,7 @@ def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs
     dtype = jnp.float64 if precision == 64 else jnp.float32
     # size the list once for the settled pack instead of overflowing as it forms (LIGGGHTS' neigh_modify): 16
     # slots per row, 3.75 listed pairs per particle in the compact pair table (the settled 8k pack lists 3.39-3.42 N; the
-    # 31k pack, coordination 4.77 against 4.57, ~3.5 N), and
+    # settled 31k pack 3.6 N: 112,437 at step 20,000 in float32), and
     # 0.35 N particle-wall pairs within the skin (0.28 N at the start, 0.19 N settled); a table that overflows is
     # reallocated and its chunk re-run (in the loop time; the row's P and Q then differ from the request)
     n = 2 * a**3

@@ -161,7 +161,7 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     that the one before wrote. On a table of 117k pairs (the 31k settle) those arrays no longer stay in
     cache: the 8k step costs 1.3 ms for 28k pairs, the 31k step 10.3 ms for 112k. Evaluated in blocks of
     32,768 pairs (the gathers, the geometry and the law of one block, then the next), the 31k step took
-    8.3-8.8 ms against 10.3-11.0 (float32, in-process A/B); smaller blocks cost more in per-kernel overhead
+    8.7-9.1 ms against 10.3-10.7 (float32, in-process A/B); smaller blocks cost more in per-kernel overhead
     than they save (8k, blocks of 8,192: 1.9 against 1.3 ms), so a table of one block is evaluated whole,
     and so is a float64 table (no gain measured: :data:`PAIR_BLOCK_DTYPES`).
     The table is padded to whole blocks (padding pairs are not listed) and the outputs cut back to it.

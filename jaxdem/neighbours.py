@@ -652,7 +652,7 @@ class NeighbourSearch:
         one wall pair per particle), whenever they hold today's pairs; a table that overflows them is
         reallocated by the usual rule. A contact model runs on every entry of its table, so a table sized
         for the scene's densest state instead of the floors is faster (the 8,192-sphere settled pack:
-        3.5 N pairs and 0.35 N wall pairs instead of 4 N and N, 1.98 -> 1.56 ms per step; docs/performance.md).
+        3.5 N pairs and 0.3 N wall pairs instead of 4 N and N, 1.98 -> 1.56 ms per step; docs/design.md).
     """
 
     cutoff: float
