@@ -133,10 +133,13 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
     return c, system.materials.pair(state.material[i], state.material[j])
 
 
-#: pairs per block of a pair table evaluated block by block (:func:`_pairs_in_blocks`), and the precisions it is
-#: done in (float64 gained nothing: 12.4 ms per step whole against 12.6-12.8 in blocks, the 31k settle)
-PAIR_BLOCK = 32768
-PAIR_BLOCK_DTYPES = ("float32",)
+#: pairs per block of a pair table evaluated block by block (:func:`_pairs_in_blocks`), and the table length from
+#: which it is: in-process A/B on settled states, both precisions, 2026-12-22 (docs/design.md, "Large pair tables
+#: are evaluated in blocks"): the 31k settle's 117k pairs 10.2 ms per step in blocks of 16,384 against 11.8 whole
+#: (float64; float32 7.8 against 10.0), the 16k settle's 60k pairs 4.7 ms in blocks against 3.4 whole (float64),
+#: the 8k settle's 31k pairs 2.6 against 1.9
+PAIR_BLOCK = 16384
+PAIR_BLOCKS_FROM = 6 * PAIR_BLOCK
 
 
 def _listed_pair_model(system, state: State, idx: Array, slot: Array, history: Array, dt):
@@ -154,27 +157,52 @@ def _listed_pair_model(system, state: State, idx: Array, slot: Array, history: A
     return out, torque_j, listed, i, j
 
 
-def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt):
-    """:func:`_listed_pair_model` on a table of more than :data:`PAIR_BLOCK` pairs, block by block (``lax.map``).
+def _sum_over_pairs(sums: Array, out: ContactOutput, torque_j: Array | None, i: Array, j: Array) -> Array:
+    """``sums`` (N, dim [+ rot]) plus each pair's force on i and j (F, -F) and, with rotation, its torques (T_i, T_j).
 
-    XLA:CPU splits the law into a few dozen loop fusions, each reading several per-pair intermediates
-    that the one before wrote. On a table of 117k pairs (the 31k settle) those arrays no longer stay in
-    cache: the 8k step costs 1.3 ms for 28k pairs, the 31k step 10.3 ms for 112k. Evaluated in blocks of
-    32,768 pairs (the gathers, the geometry and the law of one block, then the next), the 31k step took
-    8.7-9.1 ms against 10.3-10.7 (float32, in-process A/B); smaller blocks cost more in per-kernel overhead
-    than they save (8k, blocks of 8,192: 1.9 against 1.3 ms), so a table of one block is evaluated whole,
-    and so is a float64 table (no gain measured: :data:`PAIR_BLOCK_DTYPES`).
-    The table is padded to whole blocks (padding pairs are not listed) and the outputs cut back to it.
+    One scatter-add of the (2P, 6) rows [F, T_i; -F, T_j] (3D; the force alone without rotation): cheaper on
+    XLA:CPU than row sums of the (N, K) layout or four separate sums (docs/performance.md).
     """
+    if torque_j is None:
+        rows = jnp.concatenate([out.force, -out.force])
+    else:
+        rows = jnp.concatenate([jnp.concatenate([out.force, out.torque], 1), jnp.concatenate([-out.force, torque_j], 1)])
+    return sums.at[jnp.concatenate([i, j])].add(rows)
+
+
+def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt):
+    """:func:`_listed_pair_model` on the pair table, and the sums of its forces and torques on the particles:
+    ``(output seen from i, torque about j or None, listed, i, j, sums)``, ``sums`` (N, dim [+ rot]).
+
+    A table of at least :data:`PAIR_BLOCKS_FROM` pairs is evaluated in blocks of :data:`PAIR_BLOCK` pairs, in a
+    ``lax.scan`` that carries the sums: the gathers, the geometry, the law and the scatter-add of one block,
+    then the next. XLA:CPU splits the law into a few dozen loop fusions, each reading several per-pair
+    intermediates that the one before wrote; past ~100k pairs those arrays no longer stay in cache (float64,
+    settled packs: 62 ns per pair and step at 31k pairs, 57 at 60k, 100 at 117k; 87 at 117k in blocks). The
+    scan's stacked outputs are written block by block (dynamic-update-slices); XLA drops the ones no consumer
+    reads, so with the sums inside the scan a settle step stacks only the new history. Below
+    :data:`PAIR_BLOCKS_FROM` the loop costs more than it saves. The table is padded to whole blocks (padding
+    pairs are not listed and add zero to particle 0) and the outputs cut back to it.
+    """
+    n, dim = state.position.shape
+    width = dim + (state.angular_velocity.shape[1] if system.model.needs_rotation else 0)
+    sums = jnp.zeros((n, width), state.position.dtype)
     p = slot.shape[0]
     blocks = -(-p // PAIR_BLOCK)
-    if blocks <= 1 or state.position.dtype.name not in PAIR_BLOCK_DTYPES:
-        return _listed_pair_model(system, state, idx, slot, history, dt)
+    if blocks <= 1 or p < PAIR_BLOCKS_FROM:
+        out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, slot, history, dt)
+        return out, torque_j, listed, i, j, _sum_over_pairs(sums, out, torque_j, i, j)
     pad = blocks * PAIR_BLOCK - p
     slot = jnp.pad(slot, (0, pad), constant_values=idx.size).reshape(blocks, PAIR_BLOCK)
     history = jnp.pad(history, ((0, pad),) + ((0, 0),) * (history.ndim - 1)).reshape((blocks, PAIR_BLOCK) + history.shape[1:])
-    per_block = jax.lax.map(lambda a: _listed_pair_model(system, state, idx, a[0], a[1], dt), (slot, history))
-    return jax.tree.map(lambda a: a.reshape((blocks * PAIR_BLOCK,) + a.shape[2:])[:p], per_block)
+
+    def block(sums, a):
+        out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, a[0], a[1], dt)
+        return _sum_over_pairs(sums, out, torque_j, i, j), (out, torque_j, listed, i, j)
+
+    sums, per_block = jax.lax.scan(block, sums, (slot, history))
+    out, torque_j, listed, i, j = jax.tree.map(lambda a: a.reshape((blocks * PAIR_BLOCK,) + a.shape[2:])[:p], per_block)
+    return out, torque_j, listed, i, j, sums
 
 
 def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) -> tuple[ContactOutput, PairContacts, Array, Array]:
@@ -195,17 +223,14 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     """
     _check_layout(history, True)
     n = idx.shape[0]
-    out, torque_j, listed, i, j = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt)
+    out, torque_j, listed, i, j, sums = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt)
     odd = lambda a: nl.spread_pairs(pairs, a, -a)
     even = lambda a: nl.spread_pairs(pairs, a, a)
-    ends = jnp.concatenate([i, j])
+    force = sums[:, :state.dim]
     if system.model.needs_rotation:
-        sums = jax.ops.segment_sum(jnp.concatenate([jnp.concatenate([out.force, out.torque], 1), jnp.concatenate([-out.force, torque_j], 1)]),
-                                   ends, n)
-        force, torque = sums[:, :state.dim], sums[:, state.dim:]
+        torque = sums[:, state.dim:]
         slot_torque = nl.spread_pairs(pairs, out.torque, torque_j)
     else:
-        force = jax.ops.segment_sum(jnp.concatenate([out.force, -out.force]), ends, n)
         torque = jnp.zeros((n, 0), force.dtype)
         slot_torque = even(out.torque)
     per_slot = ContactOutput(

@@ -254,8 +254,9 @@ def test_requested_table_sizes_are_used_below_the_floors_and_outgrown_by_the_usu
 
 
 def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluation(monkeypatch):
-    """A pair table longer than ``forces.PAIR_BLOCK`` is evaluated block by block (``lax.map``, padded to whole
-    blocks): the same trajectory, per-pair history and gradient as one evaluation of the whole table."""
+    """A pair table of at least ``forces.PAIR_BLOCKS_FROM`` pairs is evaluated block by block (a ``lax.scan`` that
+    carries the force and torque sums, padded to whole blocks): the same trajectory, per-pair history and
+    gradient as one evaluation of the whole table."""
     system, state = _scene(3, n=40, seed=3, lid_speed=0.5)
     sim = _pair(system, state, True)
     capacity = sim.neighbours.pairs.capacity
@@ -263,7 +264,7 @@ def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluat
 
     def run(block):
         monkeypatch.setattr(forces, "PAIR_BLOCK", block)
-        monkeypatch.setattr(forces, "PAIR_BLOCK_DTYPES", ("float32", "float64"))
+        monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
 
         def loss(log_e):  # a new function per block size: traced afresh
             end = simulate.rollout(system.replace(materials=system.materials.replace(young=jnp.exp(log_e))), sim, 40)
