@@ -365,45 +365,76 @@ def _cell_coordinates(nb: CellList, x: Array) -> Array:
     return jnp.clip(c, 0, grid - 1)
 
 
+def _sorted_by_cell(hashes: Array, cells: int) -> tuple[Array, Array]:
+    """(order, sorted_hash): the particles sorted by cell hash, ties in index order (a stable argsort).
+
+    One sort of the keys hash N + i, where they fit the integer type: XLA:CPU sorts a single array of
+    integers ~6x faster than the (key, index) pair of ``argsort`` (8,192 particles: 0.28 against 1.8 ms).
+    """
+    n = hashes.shape[0]
+    wide = jnp.int64 if jax.config.jax_enable_x64 else jnp.int32
+    if cells * n >= np.iinfo(wide).max:
+        order = jnp.argsort(hashes)
+        return order, hashes[order]
+    key = jax.lax.sort(hashes.astype(wide) * n + jnp.arange(n, dtype=wide))
+    return (key % n).astype(jnp.int32), (key // n).astype(jnp.int32)
+
+
 def _candidates(nb: CellList, x: Array, shape: Array | None):
-    """Candidate neighbours (N, M) from the sorted grid, the in-range mask, and the cell-overflow flag."""
+    """Candidate neighbours (M, N) from the sorted grid (M = 3^dim C per particle, one column per particle), the
+    in-range mask (M, N), and the cell-overflow flag.
+
+    Candidates run down the columns so that the count along them (:func:`_build`) is a loop of vector adds.
+    """
     n = x.shape[0]
     grid = np.asarray(nb.grid)
     cells = int(np.prod(grid))
     strides = jnp.asarray(np.concatenate([[1], np.cumprod(grid)[:-1]]), jnp.int32)
     c = _cell_coordinates(nb, x)
     hashes = c @ strides
-    order = jnp.argsort(hashes)
-    sorted_hash = hashes[order]
+    order, sorted_hash = _sorted_by_cell(hashes, cells)
     counts = jnp.bincount(hashes, length=cells)
     start = jnp.cumsum(counts) - counts  # first sorted slot of each cell
     rank = jnp.arange(n) - start[sorted_hash]
     cell_full = jnp.any(rank >= nb.cell_capacity)
     table = jnp.full((cells + 1, nb.cell_capacity), n, jnp.int32)  # the extra row: "no cell"
-    table = table.at[sorted_hash, rank].set(order.astype(jnp.int32), mode="drop")
-    nc = c[:, None, :] + jnp.asarray(_offsets(nb.grid, nb.periodic), jnp.int32)[None]
+    table = table.at[sorted_hash, rank].set(order, mode="drop")
+    nc = c[None, :, :] + jnp.asarray(_offsets(nb.grid, nb.periodic), jnp.int32)[:, None, :]  # (3^dim, N, dim)
     if nb.periodic:
         nh = (nc % jnp.asarray(grid)) @ strides
     else:
         inside = jnp.all((nc >= 0) & (nc < jnp.asarray(grid)), axis=-1)
         nh = jnp.where(inside, nc @ strides, cells)
-    cand = table[nh].reshape(n, -1)  # (N, 3^dim C)
+    cand = jnp.moveaxis(table[nh], 2, 1).reshape(-1, n)  # (3^dim C, N)
     xj = jnp.concatenate([x, x[:1]])[cand]
-    d = xj - x[:, None, :]
+    d = xj - x[None, :, :]
     if shape is not None:
         d = transform(shape, d - jnp.round(d))
-    in_range = (cand < n) & (cand != jnp.arange(n)[:, None]) & (dot(d, d) < nb.reach**2)
+    in_range = (cand < n) & (cand != jnp.arange(n)[None, :]) & (dot(d, d) < nb.reach**2)
     return cand, in_range, cell_full
+
+
+def _running_count(mask: Array) -> Array:
+    """Inclusive count of ``mask`` (M, N) down each column, as int32: a scan of M vector adds.
+
+    On XLA:CPU ``jnp.cumsum`` along an axis is a reduce-window, ~10x slower here (8,192 x 135: 0.56 ms
+    against 5.8 ms along the rows).
+    """
+    def add(count, row):
+        count = count + row.astype(jnp.int32)
+        return count, count
+
+    return jax.lax.scan(add, jnp.zeros(mask.shape[1], jnp.int32), mask)[1]
 
 
 def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
     """Rebuild ``nb`` at positions ``x`` (fractional with a periodic ``shape``)."""
     n, k = nb.idx.shape
     cand, in_range, cell_full = _candidates(nb, x, shape)
-    slot = jnp.cumsum(in_range, axis=1) - 1
-    row_full = jnp.any(slot[:, -1] >= k)
+    slot = _running_count(in_range) - 1
+    row_full = jnp.any(slot[-1] >= k)
     slot = jnp.where(in_range & (slot < k), slot, k)
-    idx = jnp.full((n, k + 1), n, jnp.int32).at[jnp.arange(n)[:, None], slot].set(cand)[:, :k]
+    idx = jnp.full((k + 1, n), n, jnp.int32).at[slot, jnp.arange(n)[None, :]].set(cand)[:k].T
     too_fine = jnp.array(False)
     if shape is not None:  # every grid cell must stay at least `reach` wide (axes of < 3 cells search all of theirs)
         widths = cell_widths(shape)
@@ -438,7 +469,7 @@ def _table_size(wanted: float, largest: int, scale: int | None = None) -> int:
 @jax.jit
 def _longest_row(nb: CellList, x: Array, shape: Array | None) -> Array:
     _, in_range, _ = _candidates(nb, x, shape)
-    return jnp.max(jnp.sum(in_range, axis=1))
+    return jnp.max(jnp.sum(in_range, axis=0))
 
 
 @jax.jit
