@@ -69,8 +69,10 @@ def main():
         for prec in (32, 64):
             r = latest.get((a, prec))
             if p and r:
+                ratio = p["particle_steps_per_s"] / r["particle_steps_per_s"]
+                speed = f"{ratio:.2f}x slower than" if ratio >= 1 else f"{1 / ratio:.2f}x faster than"
                 lines.append(
-                    f"- N = {r['N']:,}, float{prec}: jaxdem is {p['particle_steps_per_s'] / r['particle_steps_per_s']:.1f}x slower than LIGGGHTS; "
+                    f"- N = {r['N']:,}, float{prec}: jaxdem is {speed} LIGGGHTS; "
                     f"mean height {100 * (r['zmean'] / p['zmean'] - 1):+.2f} % and coordination {100 * (r['cn_pp'] / p['cn_pp'] - 1):+.1f} % against it "
                     f"(targets: within 1 % and 3 %; the peers' own spread is ~0.3 % and ~1 %, shared/BENCHMARKS.md)."
                 )
