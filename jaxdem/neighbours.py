@@ -15,7 +15,7 @@ it (:func:`carry_history`). The two layouts are told apart by their rank;
 Builders (``NeighbourSearch.backend``):
 
 - ``"cells"`` (default), :class:`CellList`: particles sorted into a grid of
-  cells at least ``reach`` wide (one ``argsort`` of cell hashes), candidates
+  cells at least ``reach`` wide (one sort of cell hashes), candidates
   from the 3^dim surrounding cells. In free space and in a deforming periodic
   cell (fractional coordinates) alike. It replaced jax-md's cell list after
   measurement: 108 ms against ~4 ms per rebuild for 8,192 spheres on 2 CPU
@@ -152,11 +152,11 @@ class CellList:
 
     Build (O(N log N), inside ``jit``): each particle's cell c = floor((x - origin) / a)
     (free space, clamped to the grid) or floor(s n) mod n (fractional coordinates s of
-    a periodic cell); an ``argsort`` of the cell hashes gives each cell's members,
+    a periodic cell); one sort by cell hash gives each cell's members,
     stored in a (cells, C) table; the candidates of particle i are the members of
     the 3^dim cells around its own, kept where |x_j - x_i| < reach = cutoff + skin
-    and compacted into row i. A cell is at least ``reach`` wide (in a periodic cell:
-    its perpendicular width), so no pair within reach is missed; a clamped free-space
+    and compacted into row i (counted down the (M, N) columns of candidates). A cell is at least
+    ``reach`` wide (in a periodic cell: its perpendicular width), so no pair within reach is missed; a clamped free-space
     grid keeps that property because clamping is monotonic.
 
     Attributes:
