@@ -178,7 +178,8 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     ``lax.scan`` that carries the sums: the gathers, the geometry, the law and the scatter-add of one block,
     then the next. XLA:CPU splits the law into a few dozen loop fusions, each reading several per-pair
     intermediates that the one before wrote; past ~100k pairs those arrays no longer stay in cache (float64,
-    settled packs: 62 ns per pair and step at 31k pairs, 57 at 60k, 100 at 117k; 87 at 117k in blocks). The
+    settled packs, the whole step's time per pair-table entry: 62 ns at 31k pairs, 57 at 60k, 100 at 117k; 87 at
+    117k in blocks). The
     scan's stacked outputs are written block by block (dynamic-update-slices); XLA drops the ones no consumer
     reads, so with the sums inside the scan a settle step stacks only the new history. Below
     :data:`PAIR_BLOCKS_FROM` the loop costs more than it saves. The table is padded to whole blocks (padding

@@ -374,7 +374,7 @@ def _sorted_by_cell(hashes: Array, cells: int) -> tuple[Array, Array]:
     n = hashes.shape[0]
     wide = jnp.int64 if jax.config.jax_enable_x64 else jnp.int32
     if cells * n >= np.iinfo(wide).max:
-        order = jnp.argsort(hashes)
+        order = jnp.argsort(hashes).astype(jnp.int32)
         return order, hashes[order]
     key = jax.lax.sort(hashes.astype(wide) * n + jnp.arange(n, dtype=wide))
     return (key % n).astype(jnp.int32), (key // n).astype(jnp.int32)
