@@ -47,11 +47,19 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 from jax import Array
-from jax_md import partition, space
 
 from ._pytree import pytree_dataclass, static_field
 from .cell import inverse, transform, widths as cell_widths
 from .contact.geometry import dot
+
+
+def _jax_md():
+    """``(jax_md.partition, jax_md.space)``, imported on first use: only the ``"jax-md"`` backend needs them,
+    and ``import jax_md`` loads the whole package (its energy, nn and rigid-body modules: 6-9 s on the CI
+    machine, most of ``import jaxdem``), so the default cell list does not pay for it."""
+    from jax_md import partition, space
+
+    return partition, space
 
 
 @pytree_dataclass
@@ -748,6 +756,7 @@ class NeighbourSearch:
             check(cell, 2 * r_max + skin)
             fns = None
             if backend == "jax-md":
+                partition, space = _jax_md()
                 shape = jnp.asarray(cell.shape)
                 disp, _ = space.periodic_general(shape, fractional_coordinates=True)
                 # no cell list: jax-md 0.2.29's cell list in fractional coordinates misses pairs (measured: 37 of
@@ -763,6 +772,7 @@ class NeighbourSearch:
         box = np.asarray(box, dtype=float)
         fns = None
         if backend == "jax-md":
+            partition, space = _jax_md()
             disp, _ = space.free()
             fns = partition.neighbor_list(
                 disp, jnp.asarray(box), 2 * r_max, dr_threshold=skin, capacity_multiplier=capacity_multiplier, format=partition.Dense

@@ -20,7 +20,6 @@ import dataclasses
 
 import jax
 import numpy as np
-from scipy import stats
 
 _GRID = 4096  # points of the tabulated number CDF for by-mass distributions
 
@@ -132,6 +131,8 @@ class LogNormal(_Tabulated):
     def _grid(self):
         lo, hi = self._bounds()
         grid = np.geomspace(lo, hi, _GRID)
+        from scipy import stats  # here, not at import: scipy.stats alone takes ~1 s to import
+
         law = stats.lognorm(s=self.sigma, scale=self.median)
         if self.by == "number":
             c = law.cdf(grid)
