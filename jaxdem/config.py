@@ -303,6 +303,9 @@ class RecordConfig(_Section):
 class NeighboursConfig(_Section):
     skin: Positive | None = None  # m (default 0.2 R_max)
     capacity_multiplier: Annotated[float, Field(ge=1)] = 1.25
+    row_capacity: Annotated[int, Field(ge=0)] | None = None  # slots per particle for the densest state (LIGGGHTS' neigh_modify one); 0: sized for the initial state and grown by reallocation, the default except for particles.kind = "settle" (16)
+    pair_capacity: Annotated[int, Field(ge=0)] | None = None  # pair-table entries (neigh_modify page); 0: sized for the initial state and grown by reallocation, the default except for particles.kind = "settle" (3.75 N)
+    wall_capacity: Annotated[int, Field(ge=0)] | None = None  # particle-wall table entries; default 0: sized for the initial state and grown by reallocation
 
 
 class OutputConfig(_Section):
@@ -795,7 +798,8 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
         # state from the start (not in a wall box: see lab.scenes.box_specimen)
         dense = DENSE_FRACTION[dim] if cell is not None and any(s.test == "isotropic" for s in cfg.lab.stages) else None
         search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
-                                               capacity_multiplier=max(cfg.neighbours.capacity_multiplier, 1.5), dense_fraction=dense)
+                                               capacity_multiplier=max(cfg.neighbours.capacity_multiplier, 1.5), dense_fraction=dense,
+                                               **_table_sizes(cfg, state.count))
         return Scene(cfg, system, state, search, [], cfg.lab.record_every)
     if cfg.stages:
         stages = []
@@ -824,8 +828,26 @@ def build(cfg: RunConfig, track_energy: bool | None = None) -> Scene:
         every = max(1, total // (r.count or 20))
         stages = [(name, -(-n // every) * every, motion) for name, n, motion in stages]
     search = NeighbourSearch.for_particles(p["position"], p["radius"], skin=cfg.neighbours.skin, cell=cell,
-                                           capacity_multiplier=cfg.neighbours.capacity_multiplier, box=settle_box)
+                                           capacity_multiplier=cfg.neighbours.capacity_multiplier, box=settle_box,
+                                           **_table_sizes(cfg, state.count))
     return Scene(cfg, system, state, search, stages, every, bonds)
+
+
+def _table_sizes(cfg: RunConfig, n: int) -> dict:
+    """The neighbour tables' sizes asked for (``NeighbourSearch.for_particles``): the config's, and for the settle
+    lattice, whose end state is known (a settled bed), the bed's (:data:`jaxdem.scenes.SETTLED_ROW_CAPACITY`):
+    grown from the sparse lattice's, the default 250-sphere scene reallocated twice (K 4 -> 8 -> 16), each a new
+    compiled chunk."""
+    nb = cfg.neighbours
+    sizes = dict(row_capacity=nb.row_capacity, pair_capacity=nb.pair_capacity, wall_capacity=nb.wall_capacity)
+    if cfg.particles.kind == "settle":
+        from .scenes import SETTLED_PAIRS_PER_PARTICLE, SETTLED_ROW_CAPACITY
+
+        if sizes["row_capacity"] is None:
+            sizes["row_capacity"] = SETTLED_ROW_CAPACITY
+        if sizes["pair_capacity"] is None:
+            sizes["pair_capacity"] = int(np.ceil(SETTLED_PAIRS_PER_PARTICLE * n))
+    return {k: v or None for k, v in sizes.items()}  # 0: none asked for
 
 
 def _bonds(b: BondsConfig | None, p: dict, dim: int):

@@ -18,6 +18,12 @@ SETTLE_RADIUS = 1.0e-3
 SETTLE_DENSITY = 2500.0
 SETTLE_SPACING = 2.2 * SETTLE_RADIUS
 SETTLE_SPEED = 0.01
+#: neighbour-table sizes of the settled bed, per the settle benchmark's measured end state (docs/performance.md:
+#: the settled 8k pack lists 3.39-3.42 N pairs, the 250-sphere default scene 2.6 N and at most 9 neighbours a
+#: particle): row slots, and pair-table entries per particle. A settle config is sized with them from the start
+#: (LIGGGHTS' ``neigh_modify one`` / ``page``), so its fall does not outgrow the lattice's sizes twice.
+SETTLED_ROW_CAPACITY = 16
+SETTLED_PAIRS_PER_PARTICLE = 3.75
 
 
 def settle_lattice(a: int) -> tuple[np.ndarray, np.ndarray, float]:

@@ -5,6 +5,7 @@ import tomllib
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -27,6 +28,25 @@ def test_default_config_is_the_settle_scene_and_the_shipped_file():
     assert (shipped.stages, shipped.record_every, float(shipped.system.dt)) == (built.stages, built.record_every, 1e-5)
     for a, b in zip(jax.tree.leaves((shipped.state, shipped.system)), jax.tree.leaves((built.state, built.system))):
         np.testing.assert_array_equal(a, b)
+
+
+def test_settle_lattice_tables_are_sized_for_the_settled_bed():
+    """The settle lattice's end state is a settled bed: its rows and pair table are sized for it from the start
+    (what the default scene's fall would reach by two reallocations); the config's own sizes win; 0 grows them
+    from the lattice's; a negative size names the key."""
+    n = 2 * 5**3
+    search = config.build(config.validate({})).search
+    assert (search.min_row, search.pair_capacity, search.wall_capacity) == (scenes.SETTLED_ROW_CAPACITY, int(np.ceil(3.75 * n)), 0)
+    nbrs = search.allocate(jnp.asarray(config.build(config.validate({})).state.position))
+    assert nbrs.idx.shape[1] >= scenes.SETTLED_ROW_CAPACITY and nbrs.pairs.capacity == int(np.ceil(3.75 * n))
+    own = config.build(config.validate({"neighbours": {"row_capacity": 12, "pair_capacity": 700, "wall_capacity": 90}})).search
+    assert (own.min_row, own.pair_capacity, own.wall_capacity) == (12, 700, 90)
+    grown = config.build(config.validate({"neighbours": {"row_capacity": 0, "pair_capacity": 0}})).search
+    assert (grown.min_row, grown.pair_capacity) == (scenes.settle(5)[2].min_row, 0)
+    lattice = config.build(config.validate({"particles": {"kind": "lattice", "shape": [4, 4, 4], "spacing": 2.2e-3, "radius": 1e-3}})).search
+    assert (lattice.min_row, lattice.pair_capacity) == (0, 0)  # other kinds: grown as before
+    with pytest.raises(config.ConfigError, match=r"neighbours\.pair_capacity"):
+        config.validate({"neighbours": {"pair_capacity": -1}})
 
 
 @pytest.mark.parametrize("name", sorted(p.stem for p in CONFIGS.glob("*.toml")))

@@ -12,7 +12,7 @@ FIELDS = ["position", "velocity", "angular_velocity", "contacts", "wall_force"]
 
 def _cfg(steps, contact):
     return config.validate({"particles": {"kind": "settle", "size": 3}, "time": {"steps": steps}, "contact": contact,
-                            "record": {"fields": FIELDS, "every": 50, "chunk": 2}, "neighbours": {"capacity_multiplier": 1.0}})
+                            "record": {"fields": FIELDS, "every": 50, "chunk": 2}, "neighbours": {"capacity_multiplier": 1.0, "row_capacity": 0, "pair_capacity": 0}})
 
 
 RICH = {"normal": "thornton", "yield_pressure": 2e5, "tangential": "mindlin_deresiewicz", "rolling": "spring", "rolling_friction": 0.2,

@@ -18,10 +18,11 @@ FIELDS = ["position", "velocity", "angular_velocity", "energy", "contacts", "wal
 
 
 def _cfg(steps, every=50, chunk=2, **extra):
-    # capacity_multiplier = 1: the packing densifies, the neighbour list overflows and is reallocated mid-run
+    # capacity_multiplier = 1 and tables sized for the lattice (0), not the settled bed: the packing densifies, the
+    # neighbour list overflows and is reallocated mid-run
     return config.validate({"particles": {"kind": "settle", "size": 3}, "time": {"steps": steps},
                             "record": {"fields": FIELDS, "every": every, "chunk": chunk},
-                            "neighbours": {"capacity_multiplier": 1.0}, **extra})
+                            "neighbours": {"capacity_multiplier": 1.0, "row_capacity": 0, "pair_capacity": 0}, **extra})
 
 
 def _leaves(sim):
@@ -72,7 +73,7 @@ def test_sigkill_mid_run_keeps_every_completed_chunk(uninterrupted, tmp_path):
     _, full_path = uninterrupted
     reference = io.open(full_path)
     cfg = tmp_path / "long.toml"
-    cfg.write_text('[particles]\nkind = "settle"\nsize = 3\n[time]\nsteps = 1000000\n[neighbours]\ncapacity_multiplier = 1.0\n'
+    cfg.write_text('[particles]\nkind = "settle"\nsize = 3\n[time]\nsteps = 1000000\n[neighbours]\ncapacity_multiplier = 1.0\nrow_capacity = 0\npair_capacity = 0\n'
                    f'[record]\nfields = {FIELDS!r}\nevery = 50\nchunk = 2\n[output]\ndir = "{tmp_path}"\nname = "killed"\n'.replace("'", '"'))
     proc = subprocess.Popen([sys.executable, "-m", "jaxdem.cli", "run", str(cfg), "--quiet"], stdout=subprocess.DEVNULL, stderr=subprocess.PIPE)
     path = tmp_path / "killed.h5"
