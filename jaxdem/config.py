@@ -654,7 +654,8 @@ def _particles(p, dtype) -> dict:
             pos = generate.random_packing(k_pos, radius, generate.Box(tuple(p.lower), tuple(p.upper), periodic=p.periodic))
         except generate.GenerationError as exc:
             raise ConfigError(f"particles: {exc}") from None
-        return dict(position=pos, radius=radius, cell=np.asarray(p.upper, float) if p.periodic else None)
+        order = generate.spatial_order(pos, radii=radius)  # neighbours in space stored together (faster contact gathers)
+        return dict(position=pos[order], radius=np.asarray(radius)[order], cell=np.asarray(p.upper, float) if p.periodic else None)
     from .io import open as open_results
 
     try:

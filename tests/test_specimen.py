@@ -109,6 +109,45 @@ def test_overfull_region_is_reported_not_looped():
 
 # --- compaction and deposition (small assemblies; the 10k-sphere benchmark lives in experiments/) ---
 
+def test_spatial_order_is_the_z_curve_of_the_cells():
+    # a 4 x 4 grid of cell centres, shuffled: the order must be the Morton (Z) curve with x as the low bit
+    cells = np.array([(i, j) for j in range(4) for i in range(4)], float)
+    shuffled = np.random.default_rng(3).permutation(len(cells))
+    order = gen.spatial_order((cells[shuffled] + 0.5) * 0.1, width=0.1)
+    z = [(0, 0), (1, 0), (0, 1), (1, 1), (2, 0), (3, 0), (2, 1), (3, 1), (0, 2), (1, 2), (0, 3), (1, 3), (2, 2), (3, 2), (2, 3), (3, 3)]
+    assert [tuple(int(c) for c in row) for row in cells[shuffled][order]] == z
+
+
+def test_spatial_order_puts_contacting_particles_close_in_memory():
+    radii = np.full(2000, 0.01)
+    x = gen.random_packing(jax.random.key(1), radii, gen.Box((0, 0, 0), (0.5, 0.5, 0.5)))
+    pairs = cKDTree(x).query_pairs(0.03, output_type="ndarray")
+    order = gen.spatial_order(x, radii=radii)
+    assert sorted(order.tolist()) == list(range(len(x)))  # a permutation
+    rank = np.empty(len(x), int)
+    rank[order] = np.arange(len(x))
+    # RSA leaves the particles in random order (mean index gap ~ N/3); in Z-order contacts are ~10x closer
+    assert np.median(np.abs(rank[pairs[:, 0]] - rank[pairs[:, 1]])) < 0.1 * np.median(np.abs(pairs[:, 0] - pairs[:, 1]))
+
+
+@pytest.mark.parametrize("position, width, message", [
+    (np.zeros((4, 4)), None, "position must be"),
+    (np.array([[0.0, np.nan]]), None, "position must be"),
+    (np.zeros((4, 3)), -1.0, "width must be"),
+    (np.array([[0.0, 0.0, 0.0], [1.0, 0.0, 0.0]]), 1e-30, "more than 2"),
+])
+def test_spatial_order_refuses_bad_input(position, width, message):
+    with pytest.raises(ValueError, match=message):
+        gen.spatial_order(position, width=width)
+
+
+def test_lab_gas_is_stored_in_z_order():
+    from jaxdem.lab.packing import random_gas
+
+    x, r, side = random_gas(300, 3, 0.01, seed=2)
+    assert np.array_equal(gen.spatial_order(x, radii=r), np.arange(300))  # already sorted: the identity
+
+
 import jax.numpy as jnp  # noqa: E402
 
 import jaxdem as jd  # noqa: E402

@@ -202,6 +202,52 @@ def random_packing(key, radii, region: Box | Cylinder, attempts: int = 2000, tol
     return pos
 
 
+def spatial_order(position, width: float | None = None, radii=None) -> np.ndarray:
+    """The permutation that puts particles in Z-order (Morton order) of a grid of cells of side ``width``.
+
+    Contact forces gather the state of both particles of every listed pair and
+    add the forces back into both; with the particles stored in a random order
+    (as random sequential addition leaves them: placed largest first, stored in
+    the order of their radii) those reads and writes jump across the whole
+    state arrays, with neighbours in space neighbours in memory they stay in
+    cache. The cell coordinates c_d = floor((x_d - min x_d) / width) are
+    bit-interleaved into one key (21 bits per axis in 3D, 31 in 2D) and sorted
+    (stable); ``width`` defaults to the largest diameter, 2 max(radii), or the
+    mean spacing of the centres if no radii are given.
+
+    Measured (docs/performance.md, fifteenth session; the settled settle pack, float64,
+    2 cores, 200-step scans alternated in one process): 31,250 spheres in a random
+    order 10.98 ms per step, in this order 10.04 (the benchmark's lattice order,
+    already coherent, 9.82); 8,192 spheres 2.65 against 2.38 (lattice order 2.43).
+
+    Returns:
+      (N,) int permutation ``p``: ``position[p]`` (and every per-particle array
+      indexed by ``p``) is the same specimen stored in Z-order.
+    """
+    x = np.asarray(position, float)
+    if x.ndim != 2 or x.shape[1] not in (2, 3) or not np.all(np.isfinite(x)):
+        raise ValueError(f"position must be a finite (N, 2) or (N, 3) array; got shape {x.shape}")
+    if width is None:
+        if radii is not None:
+            width = 2.0 * float(np.max(radii))
+        else:
+            extent = np.ptp(x, axis=0) if len(x) > 1 else np.ones(x.shape[1])
+            width = float(np.prod(np.maximum(extent, 1e-300)) / len(x)) ** (1.0 / x.shape[1])
+    if not (np.isfinite(width) and width > 0):
+        raise ValueError(f"width must be a finite cell side > 0 m; got {width}")
+    dim = x.shape[1]
+    bits = 63 // dim
+    cell = np.floor((x - x.min(axis=0)) / width)
+    if np.any(cell >= 2.0**bits):
+        raise ValueError(f"width = {width:g} m: the specimen spans more than 2^{bits} cells along an axis; use a larger width")
+    cell = cell.astype(np.uint64)
+    key = np.zeros(len(x), np.uint64)
+    for b in range(bits):
+        for d in range(dim):
+            key |= ((cell[:, d] >> np.uint64(b)) & np.uint64(1)) << np.uint64(dim * b + d)
+    return np.argsort(key, kind="stable")
+
+
 def solid_volume(radii, dim: int) -> float:
     """Total volume of spheres (``dim`` = 3) or area of disks (``dim`` = 2) [m^dim]."""
     radii = np.asarray(radii, float)
