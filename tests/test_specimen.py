@@ -141,11 +141,15 @@ def test_spatial_order_refuses_bad_input(position, width, message):
         gen.spatial_order(position, width=width)
 
 
-def test_lab_gas_is_stored_in_z_order():
-    from jaxdem.lab.packing import random_gas
+def test_config_random_particles_are_stored_in_z_order():
+    from jaxdem import config
 
-    x, r, side = random_gas(300, 3, 0.01, seed=2)
-    assert np.array_equal(gen.spatial_order(x, radii=r), np.arange(300))  # already sorted: the identity
+    cfg = config.validate({"particles": {"kind": "random", "count": 200, "lower": [0.0, 0.0, 0.0], "upper": [0.02, 0.02, 0.02],
+                                         "seed": 4, "size": {"kind": "uniform", "r_min": 5e-4, "r_max": 8e-4}},
+                           "materials": {"young": 1e9, "density": 2650.0}}, "test")
+    p = config._particles(cfg.particles, np.float64)
+    assert len(p["radius"]) == 200 and p["radius"].min() >= 5e-4
+    assert np.array_equal(gen.spatial_order(p["position"], radii=p["radius"]), np.arange(200))  # sorted: the identity
 
 
 import jax.numpy as jnp  # noqa: E402

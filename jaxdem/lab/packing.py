@@ -15,14 +15,10 @@ from __future__ import annotations
 import numpy as np
 
 from ..specimen.generate import solid_volume as solid_volume  # total particle volume (area in 2D) [m^dim]
-from ..specimen.generate import spatial_order
 
 
 def random_gas(n: int, dim: int, radius: float, width: float = 0.2, fraction: float = 0.3, seed: int = 0, periodic: bool = True):
     """Positions, radii and the cube side of ``n`` non-overlapping spheres at solid fraction ``fraction``.
-
-    The particles are returned in Z-order of their cells
-    (:func:`jaxdem.specimen.generate.spatial_order`), not in the order they were placed.
 
     With ``periodic`` the minimum-image distance is used (a periodic cell of
     that side); otherwise the centres keep R away from the faces (a wall box).
@@ -48,5 +44,4 @@ def random_gas(n: int, dim: int, radius: float, width: float = 0.2, fraction: fl
         else:  # pragma: no cover - guarded by the fraction check
             raise RuntimeError("random_gas: could not place a particle; lower the fraction")
         x[i] = p
-    order = spatial_order(x, radii=r)  # stored in Z-order: neighbours in space are neighbours in memory (faster gathers)
-    return x[order], r[order], side
+    return x, r, side

@@ -215,10 +215,12 @@ def spatial_order(position, width: float | None = None, radii=None) -> np.ndarra
     (stable); ``width`` defaults to the largest diameter, 2 max(radii), or the
     mean spacing of the centres if no radii are given.
 
-    Measured (docs/performance.md, fifteenth session; the settled settle pack, float64,
-    2 cores, 200-step scans alternated in one process): 31,250 spheres in a random
-    order 10.98 ms per step, in this order 10.04 (the benchmark's lattice order,
-    already coherent, 9.82); 8,192 spheres 2.65 against 2.38 (lattice order 2.43).
+    Measured (docs/performance.md, fifteenth session; ``experiments/memory_order.py``:
+    the settle scene, float64, 2 cores, 200-step scans alternated in one process):
+    31,250 spheres at step 12,000 in a random order 10.98 ms per step, in this
+    order 10.04 (the benchmark's lattice order, already coherent, 9.82); 8,192
+    spheres at step 6,000 2.65 against 2.38 (lattice order 2.43); 2,000 spheres,
+    whose state stays in cache, 0.551 against 0.547: no difference.
 
     Returns:
       (N,) int permutation ``p``: ``position[p]`` (and every per-particle array
