@@ -137,7 +137,8 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
 #: which it is: in-process A/B on settled states, both precisions, 2026-12-22 (docs/design.md, "Large pair tables
 #: are evaluated in blocks"): the 31k settle's 117k pairs 10.2 ms per step in blocks of 16,384 against 11.8 whole
 #: (float64; float32 7.8 against 10.0), the 16k settle's 60k pairs 4.7 ms in blocks against 3.4 whole (float64),
-#: the 8k settle's 31k pairs 2.6 against 1.9
+#: the 8k settle's 31k pairs 2.6 against 1.9; blocks of 8,192 and 12,288 within a few % of 16,384, 4,096 slower
+#: (experiments/pair_blocks.py)
 PAIR_BLOCK = 16384
 PAIR_BLOCKS_FROM = 6 * PAIR_BLOCK
 

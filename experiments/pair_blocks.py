@@ -1,0 +1,88 @@
+"""Which block size should a large pair table be evaluated in? (issue 8: fusion of the contact pass)
+
+    python experiments/pair_blocks.py 25 --blocks 16384,12288,8192,4096,0            # 31,250 spheres, float64
+    python experiments/pair_blocks.py 25 --precision 32 --blocks 16384,12288,8192
+    python experiments/pair_blocks.py 16 --steps0 6000 --from-block --blocks 0,16384  # 8,192: blocks below the threshold
+
+Runs the settle scene to ``steps0`` (the settled state is cached in the
+temporary directory, shared with ``experiments/memory_order.py``), then
+compiles a 200-step scan per block size by setting
+``jaxdem.forces.PAIR_BLOCK`` before tracing (0: the whole table in one
+evaluation), checks that the trajectories agree, and times the scans
+alternated in one process; prints the fastest and the median per block size
+(docs/performance.md and docs/design.md, "Large pair tables are evaluated in
+blocks", sixteenth session). ``--from-block`` blocks any table of more than one
+block (``PAIR_BLOCKS_FROM`` = the block), to measure the loop below its threshold.
+"""
+
+from __future__ import annotations
+
+import argparse
+import pickle
+import tempfile
+import time
+from pathlib import Path
+
+import jax
+
+jax.config.update("jax_enable_x64", True)
+import jax.numpy as jnp  # noqa: E402
+
+import jaxdem as jd  # noqa: E402
+from jaxdem import forces, neighbours, scenes, simulate  # noqa: E402
+
+
+def main(argv=None):
+    p = argparse.ArgumentParser()
+    p.add_argument("a", type=int)
+    p.add_argument("--precision", type=int, default=64, choices=(32, 64))
+    p.add_argument("--steps0", type=int, default=12_000)
+    p.add_argument("--steps", type=int, default=200)
+    p.add_argument("--reps", type=int, default=8)
+    p.add_argument("--blocks", default="16384,8192,0")
+    p.add_argument("--from-block", action="store_true")
+    args = p.parse_args(argv)
+    n = 2 * args.a**3
+    system, state, search = scenes.settle(args.a, dtype=jnp.float64 if args.precision == 64 else jnp.float32, row_capacity=16,
+                                          pair_capacity=int(3.75 * n), wall_capacity=int(0.35 * n))
+    cache = Path(tempfile.gettempdir()) / f"jaxdem_settle_state_{args.a}_f{args.precision}_{args.steps0}.pkl"
+    if cache.exists():
+        settled = pickle.loads(cache.read_bytes())
+    else:
+        sim, _ = jd.run(system, jd.init(system, state, search), args.steps0, record_every=1000, records_per_chunk=1)
+        settled = jax.device_get(sim.state)
+        cache.write_bytes(pickle.dumps(settled))
+    sim = jd.init(system, settled, search)
+    print(f"N = {n}, float{args.precision}, step {args.steps0}: pair table of {neighbours.pairs_of(sim.neighbours).capacity} pairs")
+    default = (forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM)
+    runs = {}
+    for block in (int(b) for b in args.blocks.split(",")):
+        if block == 0:
+            forces.PAIR_BLOCKS_FROM = 1 << 62  # never in blocks
+        else:
+            forces.PAIR_BLOCK = block
+            forces.PAIR_BLOCKS_FROM = block if args.from_block else default[1]
+        t0 = time.perf_counter()
+        f = jax.jit(lambda s: simulate.rollout(system, s, args.steps)).lower(sim).compile()  # traced now: reads PAIR_BLOCK
+        end = f(sim)
+        assert int(end.error) == 0
+        runs[block] = (f, end, [], time.perf_counter() - t0)
+    forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM = default
+    first = next(iter(runs.values()))[1].state.position
+    names = list(runs)
+    for k in range(args.reps):
+        for block in names if k % 2 == 0 else names[::-1]:
+            f, _, t, _ = runs[block]
+            t0 = time.perf_counter()
+            jax.block_until_ready(f(sim).state.position)
+            t.append((time.perf_counter() - t0) / args.steps * 1e3)
+    for block in names:
+        f, end, t, compile_s = runs[block]
+        t = sorted(t)
+        label = "whole" if block == 0 else str(block)
+        print(f"  blocks of {label:>6s}: fastest {t[0]:.3f}  median {t[len(t) // 2]:.3f} ms/step  (compile {compile_s:.1f} s, "
+              f"max |x - x_first| {float(jnp.abs(end.state.position - first).max()):.1e} m)")
+
+
+if __name__ == "__main__":
+    main()
