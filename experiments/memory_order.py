@@ -15,10 +15,7 @@ fifteenth session).
 from __future__ import annotations
 
 import argparse
-import pickle
-import tempfile
 import time
-from pathlib import Path
 
 import jax
 
@@ -27,7 +24,8 @@ import jax.numpy as jnp  # noqa: E402
 import numpy as np  # noqa: E402
 
 import jaxdem as jd  # noqa: E402
-from jaxdem import scenes, simulate  # noqa: E402
+from _settled import settled_state  # noqa: E402
+from jaxdem import simulate  # noqa: E402
 from jaxdem.specimen.generate import spatial_order  # noqa: E402
 
 FIELDS = ("position", "velocity", "angular_velocity", "force", "torque", "radius", "mass", "inertia", "material", "driven")
@@ -42,15 +40,7 @@ def main(argv=None):
     p.add_argument("--reps", type=int, default=6)
     args = p.parse_args(argv)
     n = 2 * args.a**3
-    system, state, search = scenes.settle(args.a, dtype=jnp.float64 if args.precision == 64 else jnp.float32, row_capacity=16,
-                                          pair_capacity=int(3.75 * n), wall_capacity=int(0.35 * n))
-    cache = Path(tempfile.gettempdir()) / f"jaxdem_settle_state_{args.a}_f{args.precision}_{args.steps0}.pkl"
-    if cache.exists():
-        settled = pickle.loads(cache.read_bytes())
-    else:
-        sim, _ = jd.run(system, jd.init(system, state, search), args.steps0, record_every=1000, records_per_chunk=1)
-        settled = jax.device_get(sim.state)
-        cache.write_bytes(pickle.dumps(settled))
+    system, settled, search = settled_state(args.a, args.precision, args.steps0)
     x, r = np.asarray(settled.position), np.asarray(settled.radius)
     d = 2.0 * float(r.max())
     orders = {"stored": np.arange(n), "random": np.random.default_rng(0).permutation(n), "z-order": spatial_order(x, radii=r),

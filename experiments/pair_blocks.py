@@ -18,10 +18,7 @@ block (``PAIR_BLOCKS_FROM`` = the block), to measure the loop below its threshol
 from __future__ import annotations
 
 import argparse
-import pickle
-import tempfile
 import time
-from pathlib import Path
 
 import jax
 
@@ -29,7 +26,8 @@ jax.config.update("jax_enable_x64", True)
 import jax.numpy as jnp  # noqa: E402
 
 import jaxdem as jd  # noqa: E402
-from jaxdem import forces, neighbours, scenes, simulate  # noqa: E402
+from _settled import settled_state  # noqa: E402
+from jaxdem import forces, neighbours, simulate  # noqa: E402
 
 
 def main(argv=None):
@@ -43,15 +41,7 @@ def main(argv=None):
     p.add_argument("--from-block", action="store_true")
     args = p.parse_args(argv)
     n = 2 * args.a**3
-    system, state, search = scenes.settle(args.a, dtype=jnp.float64 if args.precision == 64 else jnp.float32, row_capacity=16,
-                                          pair_capacity=int(3.75 * n), wall_capacity=int(0.35 * n))
-    cache = Path(tempfile.gettempdir()) / f"jaxdem_settle_state_{args.a}_f{args.precision}_{args.steps0}.pkl"
-    if cache.exists():
-        settled = pickle.loads(cache.read_bytes())
-    else:
-        sim, _ = jd.run(system, jd.init(system, state, search), args.steps0, record_every=1000, records_per_chunk=1)
-        settled = jax.device_get(sim.state)
-        cache.write_bytes(pickle.dumps(settled))
+    system, settled, search = settled_state(args.a, args.precision, args.steps0)
     sim = jd.init(system, settled, search)
     print(f"N = {n}, float{args.precision}, step {args.steps0}: pair table of {neighbours.pairs_of(sim.neighbours).capacity} pairs")
     default = (forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM)
