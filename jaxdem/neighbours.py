@@ -27,8 +27,10 @@ Builders (``NeighbourSearch.backend``):
   nothing is ever rebuilt.
 
 The list is rebuilt inside ``jit`` when a particle may have moved into range
-(2 max|u| > skin, u the displacement since the last build; in a periodic cell
-plus the cell's own deformation, see :func:`update_periodic`); after every
+(2 max|u - c| > skin for both c = 0 and c the centre of the displacements'
+bounding box, u the displacement since the last build, :func:`needs_rebuild`;
+in a periodic cell 2 max|u| plus the cell's own deformation, see
+:func:`update_periodic`); after every
 rebuild :func:`carry_history` carries each contact's history into its new slot or pair.
 Capacity overflow is a flag (``did_buffer_overflow``): the runner
 (:mod:`jaxdem.simulate`) reallocates a larger list on the host and re-runs the
@@ -265,9 +267,9 @@ class WallTable:
     A scene with W walls has N W particle-wall pairs, most of them far apart
     (a settling 8,192-sphere box: 41k pairs, a few thousand near a wall). At a
     build the table lists the pairs whose gap s - R (s the distance of the
-    centre from the plane) is below the skin; the list is rebuilt when a
-    particle has moved skin / 2 (as for the particle pairs) or a wall has moved
-    skin / 2 since, so no listed-out pair can have closed its gap. The wall
+    centre from the plane) is below the skin; the list is rebuilt when
+    max |u| + max |d_wall| (the particles' and the walls' displacements since)
+    passes the skin, so no listed-out pair can have closed its gap. The wall
     contacts are evaluated on the table and gathered back into the (N, W) layout
     where a consumer reads them; their history stays per table entry, (Q, H)
     (:func:`carry_wall_history` moves it when the table is rebuilt).
@@ -557,8 +559,9 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
 def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=None, radius=None) -> tuple[CellList, Array]:
     """Rebuild when some particle may have come within reach of one not listed (and remap the history).
 
-    With a :class:`WallTable` (and the ``walls`` and ``radius`` it was built for) also when a
-    wall has moved skin / 2 since the build; the table is then rebuilt too.
+    With a :class:`WallTable` (and the ``walls`` and ``radius`` it was built for) also when an unlisted
+    particle-wall gap may have closed (:func:`needs_rebuild`; in a periodic cell when a wall has moved
+    skin / 2); the table is then rebuilt too.
     """
     if nb.periodic:
         x = cell.fractional(position)
@@ -567,19 +570,55 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
         strain = cell.shape @ inverse(nb.reference_shape) - jnp.eye(cell.dim, dtype=x.dtype)
         moved = _moved_beyond(du, 0.5 * (nb.skin - jnp.sqrt(jnp.sum(strain * strain)) * nb.reach))
         shape = cell.shape
+        stale = _any_in_batch(moved | _walls_moved(nb, walls, radius))
     else:
         x, shape = position, None
-        moved = _moved_beyond(x - nb.reference_position, 0.5 * nb.skin)
-    stale = _any_in_batch(moved | _walls_moved(nb, walls, radius))
+        stale = _any_in_batch(needs_rebuild(nb, position, walls, radius))
     rebuilt = lambda args: _rebuilt(args[0], x, shape, position, args[1], walls, radius)
     return jax.lax.cond(stale, rebuilt, lambda args: args, (nb, history))
 
 
 def _walls_moved(nb: CellList, walls, radius) -> Array:
-    """Whether, with a :class:`WallTable` (and the ``walls`` and ``radius`` it was built for), a wall has moved skin / 2."""
+    """Whether, with a :class:`WallTable` (and the ``walls`` and ``radius`` it was built for), a wall has moved skin / 2
+    (the periodic cell's test, which bounds particles and walls by skin / 2 each)."""
     if nb.walls is None or walls is None or radius is None:
         return jnp.array(False)
     return _moved_beyond(walls.point - nb.walls.reference_point, 0.5 * nb.skin)
+
+
+def _pairs_stale(displacement: Array, skin: float) -> Array:
+    """Whether a pair listed out at the build may have come within the cutoff.
+
+    Such a pair was at least ``reach`` = cutoff + skin apart, and for any common
+    translation c its distance has since shrunk by at most
+    |u_i - u_j| <= |u_i - c| + |u_j - c|. The list therefore holds while some c
+    keeps every |u_i - c| <= skin / 2. Tried first with c = 0 (the classic Verlet
+    test, one boolean reduction); only when that fails with c = the centre of the
+    displacements' bounding box (per component, the mid-range), which halves the
+    test's value where one part of a packing stands still while another moves
+    (the settle scene collapsing onto its floor: 341 -> 234 rebuilds in its 20,000
+    steps at 8,192 spheres) and makes it zero for a packing that moves as a
+    whole (docs/design.md, "The rebuild test").
+    """
+    limit = 0.5 * skin
+    centred = lambda u: _moved_beyond(u - 0.5 * (jnp.max(u, axis=0) + jnp.min(u, axis=0)), limit)
+    moved = _moved_beyond(displacement, limit)
+    # inside shared_rebuild one predicate for the batch, so that the branch stays a branch (not a select of both)
+    return moved & jax.lax.cond(_any_in_batch(moved), centred, lambda u: jnp.array(False), displacement)
+
+
+def _wall_table_stale(nb: CellList, displacement: Array, walls, radius) -> Array:
+    """Whether, with a :class:`WallTable`, a particle-wall pair listed out at the build may have closed its gap.
+
+    Listed out, its gap was at least the skin; since then it has shrunk by at
+    most |u_i| + |d_w| (d_w the wall's displacement), so the table holds while
+    max |u_i| + max |d_w| <= skin.
+    """
+    if nb.walls is None or walls is None or radius is None:
+        return jnp.array(False)
+    d = walls.point - nb.walls.reference_point
+    wall_moved = jnp.sqrt(jnp.max(dot(d, d)))
+    return _moved_beyond(displacement, nb.skin - wall_moved)
 
 
 def _rebuilt(nb: CellList, x: Array, shape, position: Array, history: Array, walls, radius) -> tuple[CellList, Array]:
@@ -598,9 +637,11 @@ def split_update(nbrs) -> bool:
 
 
 def needs_rebuild(nb: CellList, position: Array, walls=None, radius=None) -> Array:
-    """The decision of :func:`update` for a non-periodic :class:`CellList`: some particle (or, with a
-    :class:`WallTable`, some wall) has moved skin / 2 since the build."""
-    return _moved_beyond(position - nb.reference_position, 0.5 * nb.skin) | _walls_moved(nb, walls, radius)
+    """The decision of :func:`update` for a non-periodic :class:`CellList`: an unlisted pair may have come within
+    the cutoff (:func:`_pairs_stale`) or, with a :class:`WallTable`, an unlisted particle-wall pair may
+    have closed its gap (:func:`_wall_table_stale`)."""
+    u = position - nb.reference_position
+    return _wall_table_stale(nb, u, walls, radius) | _pairs_stale(u, nb.skin)
 
 
 def rebuild(nb: CellList, position: Array, history: Array, walls=None, radius=None) -> tuple[CellList, Array]:
@@ -669,7 +710,8 @@ class NeighbourSearch:
     Attributes:
       cutoff: interaction range used for the list, 2 R_max [m].
       skin: Verlet skin [m]; the list holds pairs within cutoff + skin and is
-        rebuilt when some particle has moved skin / 2.
+        rebuilt when some particle may have moved skin / 2 closer to another
+        (:func:`needs_rebuild`).
       capacity_multiplier: head-room on the row length K (and the grid's cell
         capacity) at allocation.
       brute_force: use :class:`AllPairs` instead of a cell list.

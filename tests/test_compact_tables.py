@@ -97,18 +97,22 @@ def test_per_pair_history_round_trips_and_is_refused_by_the_per_slot_path():
 
 
 def test_a_moving_wall_rebuilds_the_wall_table():
-    """A wall that advances skin / 2 triggers a rebuild, so its new contacts are never missed."""
+    """A listed-out particle-wall gap was at least the skin and closes by at most max |u| + max |d_wall|: the
+    table is rebuilt when that sum passes the skin (a lid moving in alone 1.1 skin, or 0.8 skin while the
+    particles moved 0.3), kept below it (0.9 skin alone), so its new contacts are never missed."""
     system, state = _scene(3, n=60, seed=2, lid_speed=0.0)
     skin = 0.2 * float(state.radius.max())
     sim = _pair(system, state, True)
     table = sim.neighbours.walls
-    moved = state.walls.point.at[-1, -1].add(-0.6 * skin)  # the lid moves in by 0.6 skin: a rebuild is due
-    new, _ = nl.update(sim.neighbours, state.position, sim.history, state.walls.replace(point=moved), state.radius)
-    np.testing.assert_allclose(new.walls.reference_point, moved)
-    assert not np.array_equal(np.asarray(new.walls.source), np.asarray(table.source))
-    still, _ = nl.update(sim.neighbours, state.position, sim.history, state.walls.replace(point=state.walls.point.at[-1, -1].add(-0.4 * skin)),
-                         state.radius)
-    np.testing.assert_array_equal(still.walls.reference_point, table.reference_point)  # within skin / 2: no rebuild
+    lid = lambda f: state.walls.replace(point=state.walls.point.at[-1, -1].add(-f * skin))  # the lid moves in by f skins
+    shifted = state.position + jnp.asarray([0.3 * skin, 0.0, 0.0])  # every particle 0.3 skin sideways (the pairs hold)
+    for position, walls, due in ((state.position, lid(1.1), True), (shifted, lid(0.8), True), (state.position, lid(0.9), False)):
+        new, _ = nl.update(sim.neighbours, position, sim.history, walls, state.radius)
+        if due:
+            np.testing.assert_allclose(new.walls.reference_point, walls.point)
+            assert not np.array_equal(np.asarray(new.walls.source), np.asarray(table.source))
+        else:
+            np.testing.assert_array_equal(new.walls.reference_point, table.reference_point)  # within the skin: no rebuild
 
 
 def test_table_overflow_is_recovered_without_losing_steps():

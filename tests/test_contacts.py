@@ -112,6 +112,30 @@ def test_frequent_rebuilds_match_brute_force(dim):
         np.testing.assert_allclose(a[key], b[key], rtol=1e-7, atol=1e-15)
 
 
+def test_a_packing_carried_as_a_whole_keeps_its_list_and_its_forces(dim=3):
+    """The rebuild test allows for a common translation (neighbours.needs_rebuild): a packing carried at 30 m/s
+    moves ten skins without a rebuild and keeps the forces and history of all-pairs (a collapsing one still
+    rebuilds: test_frequent_rebuilds_match_brute_force)."""
+    system, state = _cluster(dim, n=80, polydispersity=2.0, seed=3)
+    system = system.replace(gravity=jnp.zeros(dim))
+    state = state.replace(velocity=state.velocity + 30.0 * jnp.asarray(np.eye(dim)[0]))
+    brute = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True), check=False)
+    search = jd.NeighbourSearch.for_particles(state.position, state.radius, skin=4e-4)
+    listed = jd.init(system, state, search, check=False)
+    ref0 = np.asarray(listed.neighbours.reference_position)
+    brute, _ = jd.run(system, brute, 150)  # while most contacts of the released cluster still hold
+    listed, _ = jd.run(system, listed, 150)
+    moved = float(np.linalg.norm(np.asarray(listed.state.position) - ref0, axis=1).min())
+    assert moved > 10 * search.skin, moved  # every particle moved ten skins ...
+    np.testing.assert_array_equal(ref0, np.asarray(listed.neighbours.reference_position))  # ... with the build's list
+    np.testing.assert_allclose(listed.state.position, brute.state.position, rtol=0, atol=1e-12)
+    np.testing.assert_allclose(listed.state.force, brute.state.force, rtol=1e-7, atol=1e-9 * float(np.abs(brute.state.force).max()))
+    a, b = _contact_set(listed), _contact_set(brute)
+    assert a.keys() == b.keys() and len(a) > 10, len(a)
+    for key in a:
+        np.testing.assert_allclose(a[key], b[key], rtol=1e-7, atol=1e-15)
+
+
 def test_overflow_is_recovered_without_losing_steps():
     """Start with a list too short for what comes; the runner reallocates and re-runs chunks."""
     system, state = _cluster(3, n=100, walls=False, seed=5)

@@ -149,3 +149,24 @@ def test_dense_neighbour_counts_of_a_compressed_lattice(dim):
     assert search.allocate(jnp.asarray(sites), cell=cell).idx.shape[1] == search.min_row  # a loose lattice gets the dense rows
     with pytest.raises(ValueError, match="dense_fraction"):
         jd.NeighbourSearch.for_particles(sites, np.full(len(sites), r), cell=cell, dense_fraction=1.2)
+
+
+@pytest.mark.parametrize("translation", [0.0, 50.0])
+def test_rebuild_test_holds_for_the_closest_unlisted_pair(translation):
+    """Two spheres just beyond reach, unlisted, moving head-on by skin / 2 each (plus a common translation of
+    ``translation`` skins, which the test subtracts): the list is kept exactly while their distance cannot have
+    reached the cutoff, and rebuilt just beyond; a third sphere standing still bounds the translation it allows."""
+    r, skin = 1e-3, 2e-4
+    x = np.array([[0.0, 0.0, 0.0], [2 * r + skin + 1e-9, 0.0, 0.0]])
+    search = jd.NeighbourSearch.for_particles(x, np.full(2, r), skin=skin)
+    nb = search.allocate(jnp.asarray(x))
+    assert listed(nb.idx) == set()
+    shift = translation * skin * np.array([0.0, 1.0, 0.0])
+    for s, stale in ((0.5 * (1 - 1e-6), False), (0.5 * (1 + 1e-6), True)):
+        u = np.array([[s * skin, 0.0, 0.0], [-s * skin, 0.0, 0.0]]) + shift
+        assert bool(nl.needs_rebuild(nb, jnp.asarray(x + u))) is stale
+    x3 = np.vstack([x, [[0.0, 10 * r, 0.0]]])
+    nb3 = jd.NeighbourSearch.for_particles(x3, np.full(3, r), skin=skin).allocate(jnp.asarray(x3))
+    carried = lambda t: jnp.asarray(x3 + np.array([[t, 0, 0], [t, 0, 0], [0, 0, 0]]) * skin)
+    assert not bool(nl.needs_rebuild(nb3, carried(0.99)))  # the centre of the box halves the spread
+    assert bool(nl.needs_rebuild(nb3, carried(1.01)))  # the pair (0, 2) may have closed by more than the skin
