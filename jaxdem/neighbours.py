@@ -174,6 +174,7 @@ class CellList:
       reference_position: positions at the last build [m] (fractional in a periodic cell).
       reference_shape: periodic cell shape h at the last build, or ``None``.
       full: a cell or a row had more members than its capacity at the last build.
+      cell_full: a grid cell had more members than its capacity (then ``full`` is set too).
       too_fine: a periodic cell deformed until a grid cell is narrower than ``reach``.
       pairs: the compact half list of the listed pairs (:class:`PairTable`), or ``None``
         (``NeighbourSearch(compact=False)``).
@@ -188,6 +189,7 @@ class CellList:
     reference_position: Array
     reference_shape: Array | None
     full: Array
+    cell_full: Array
     too_fine: Array
     pairs: "PairTable | None"
     walls: "WallTable | None"
@@ -343,16 +345,22 @@ def _full(table) -> bool:
     return table is not None and bool(table.full)
 
 
-def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int) -> tuple[int, int, int]:
+def grown_capacity(nbrs, extra_slots: int, extra_pairs: int, extra_walls: int, extra_cells: int = 0) -> tuple[int, int, int, int]:
     """Host-side: the extra row slots (+25 %), pairs and wall pairs (+100 %: tables fill faster than rows as a
-    packing compacts) to reallocate with after ``nbrs`` overflowed."""
+    packing compacts) and grid-cell places (+25 %, at least one) to reallocate with after ``nbrs`` overflowed.
+
+    A full cell needs more places per cell: the allocation sizes cells for the state the chunk started from,
+    so without them the re-run chunk would fill the same cell again (and the runner reallocate forever).
+    """
+    if isinstance(nbrs, CellList) and bool(nbrs.cell_full):
+        extra_cells += max(1, nbrs.cell_capacity // 4)
     if slots_overflow(nbrs):
         extra_slots += max(4, nbrs.idx.shape[1] // 4)
     if _full(pairs_of(nbrs)):
         extra_pairs = max(extra_pairs, 64, nbrs.pairs.capacity)
     if _full(walls_of(nbrs)):
         extra_walls = max(extra_walls, 64, nbrs.walls.capacity)
-    return extra_slots, extra_pairs, extra_walls
+    return extra_slots, extra_pairs, extra_walls, extra_cells
 
 
 def _offsets(grid: tuple, periodic: bool) -> np.ndarray:
@@ -452,7 +460,8 @@ def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
         too_fine = jnp.any((widths / jnp.asarray(grid, widths.dtype) < nb.reach) & jnp.asarray(grid >= 3))
     # the flags stay set until the runner reallocates (a later build that fits does not clear them)
     pairs = None if nb.pairs is None else pair_table(idx, nb.pairs.capacity, nb.pairs.full)
-    return nb.replace(idx=idx, reference_position=x, reference_shape=shape, full=nb.full | cell_full | row_full, too_fine=nb.too_fine | too_fine,
+    return nb.replace(idx=idx, reference_position=x, reference_shape=shape, full=nb.full | cell_full | row_full, cell_full=nb.cell_full | cell_full,
+                      too_fine=nb.too_fine | too_fine,
                       pairs=pairs)
 
 
@@ -499,7 +508,7 @@ _wall_table_jit = jax.jit(wall_table, static_argnums=(3, 4))
 
 
 def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, cell, extra_pairs: int = 0, walls=None, radius=None,
-                    extra_walls: int = 0) -> CellList:
+                    extra_walls: int = 0, extra_cells: int = 0) -> CellList:
     reach = search.cutoff + search.skin
     n, dim = position.shape
     if cell is not None:
@@ -520,14 +529,15 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
         origin, size = tuple(float(v) for v in lower), extent / grid
         cell_size = tuple(float(v) for v in size)
         cell_volume = float(np.prod(size))
-    nb = CellList(jnp.zeros((n, 0), jnp.int32), x, shape, jnp.array(False), jnp.array(False), None, None, tuple(int(g) for g in grid),
+    nb = CellList(jnp.zeros((n, 0), jnp.int32), x, shape, jnp.array(False), jnp.array(False), jnp.array(False), None, None, tuple(int(g) for g in grid),
                   1, origin, cell_size, reach, search.skin)
-    # cell capacity: the larger of today's occupancy and twice a cell at the densest packing of the mean particle
+    # cell capacity: the larger of today's occupancy and twice a cell at the densest packing of the mean particle,
+    # plus what a reallocation after a full cell asks for (today's occupancy alone would give the same capacity back)
     occupancy = np.bincount(np.ravel_multi_index(np.asarray(_cell_coordinates(nb, x)).T, grid)).max()
     r_mean = search.mean_radius
     particle = np.pi * r_mean**2 if dim == 2 else 4.0 / 3.0 * np.pi * r_mean**3
     dense = 2.0 * _DENSEST[dim] * cell_volume / particle
-    nb = nb.replace(cell_capacity=int(np.ceil(search.capacity_multiplier * max(occupancy, dense))))
+    nb = nb.replace(cell_capacity=int(np.ceil(search.capacity_multiplier * max(occupancy, dense))) + int(extra_cells))
     k = max(int(np.ceil(search.capacity_multiplier * int(_longest_row(nb, x, shape)))), search.min_row) + int(extra_capacity)
     nb = _build_jit(nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32)), x, shape)
     if not search.compact:
@@ -822,8 +832,9 @@ class NeighbourSearch:
         return cls(2 * r_max, skin, box=tuple(box.tolist()), periodic=False, _fns=fns, **common)
 
     def allocate(self, position: Array, extra_capacity: int = 0, cell=None, extra_pairs: int = 0, walls=None, radius=None,
-                 extra_walls: int = 0) -> NeighbourList:
-        """A list for ``position``: K = head-room x the longest row + ``extra_capacity`` slots.
+                 extra_walls: int = 0, extra_cells: int = 0) -> NeighbourList:
+        """A list for ``position``: K = head-room x the longest row + ``extra_capacity`` slots (a cell list's grid
+        cells: head-room x the larger of today's occupancy and twice the densest packing, + ``extra_cells``).
 
         A compact cell list also gets a :class:`PairTable` (head-room x today's pairs +
         ``extra_pairs``) and, given the scene's ``walls`` and particle ``radius``, a
@@ -834,7 +845,8 @@ class NeighbourSearch:
         if self.periodic and cell is None:
             raise ValueError("this NeighbourSearch is periodic: allocate(position, cell=state.cell)")
         if self.backend == "cells":
-            return _allocate_cells(self, position, extra_capacity, cell if self.periodic else None, extra_pairs, walls, radius, extra_walls)
+            return _allocate_cells(self, position, extra_capacity, cell if self.periodic else None, extra_pairs, walls, radius, extra_walls,
+                                   extra_cells)
         if self.periodic:
             inner = self._fns.allocate(cell.fractional(position), extra_capacity=extra_capacity, box=cell.shape)
             return PeriodicList(inner, cell.shape)

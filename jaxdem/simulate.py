@@ -561,36 +561,52 @@ def _trajectory(times: list, steps: list, chunks: list) -> Trajectory:
     return Trajectory(np.concatenate(times) if times else np.zeros(0), np.concatenate(steps) if steps else np.zeros(0, int), _stack(chunks))
 
 
-def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_walls: int = 0) -> SimState:
+def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_walls: int = 0, extra_cells: int = 0) -> SimState:
     """A larger neighbour list at the current positions, with the history carried over.
 
     ``extra_capacity`` slots per row, ``extra_pairs`` pairs in the compact pair
-    table and ``extra_walls`` in the wall table, beyond the head-room the search
-    allocates for today's state.
+    table, ``extra_walls`` in the wall table and ``extra_cells`` places per grid cell,
+    beyond the head-room the search allocates for today's state.
     """
     if sim.search is None:
         raise ValueError("this SimState has no NeighbourSearch; create it with jaxdem.init")
-    def allocate(slots, pairs, walls):
+    def allocate(slots, pairs, walls, cells):
         return sim.search.allocate(sim.state.position, extra_capacity=slots, cell=sim.state.cell, extra_pairs=pairs,
-                                   walls=sim.state.walls, radius=sim.state.radius, extra_walls=walls)
+                                   walls=sim.state.walls, radius=sim.state.radius, extra_walls=walls, extra_cells=cells)
 
-    new = allocate(extra_capacity, extra_pairs, extra_walls)
+    new = allocate(extra_capacity, extra_pairs, extra_walls, extra_cells)
     # a reallocation never shrinks the list: its sizes then depend on the state and the request, not on what the
     # runner asked for before (a resumed run reallocates exactly as the uninterrupted one did)
     old = sim.neighbours
-    grow = [max(old.idx.shape[1] - new.idx.shape[1], 0), 0, 0]
+    grow = [max(old.idx.shape[1] - new.idx.shape[1], 0), 0, 0, max(getattr(old, "cell_capacity", 0) - getattr(new, "cell_capacity", 0), 0)]
     for k, name in ((1, "pairs"), (2, "walls")):
         a, b = getattr(old, name, None), getattr(new, name, None)
         if a is not None and b is not None:
             grow[k] = max(a.capacity - b.capacity, 0)
     if any(grow):
-        new = allocate(extra_capacity + grow[0], extra_pairs + grow[1], extra_walls + grow[2])
+        new = allocate(extra_capacity + grow[0], extra_pairs + grow[1], extra_walls + grow[2], extra_cells + grow[3])
     history = jax.jit(nl.carry_history)(sim.neighbours, new, sim.history)
     wall_history = sim.wall_history
     if wall_history is not None:
         wall_history = jax.jit(nl.carry_wall_history)(nl.walls_of(sim.neighbours), nl.walls_of(new), wall_history)
     return sim.replace(neighbours=new, history=history, wall_history=wall_history, error=jnp.zeros((), jnp.int32), error_step=-jnp.ones((), jnp.int32),
                        error_particle=-jnp.ones((), jnp.int32))
+
+
+#: re-runs of one chunk after an overflow before the runner gives up (each grows a capacity at least 25 %)
+MAX_REALLOCATIONS = 16
+
+
+def _check_retries(retries: int, sim: SimState, new: SimState) -> int:
+    """Count one more reallocation of the chunk that starts at ``sim``; refuse to go on forever."""
+    retries += 1
+    if retries > MAX_REALLOCATIONS:
+        nb = new.neighbours
+        sizes = f"K = {nb.idx.shape[1]}" + (f", cell capacity {nb.cell_capacity}" if hasattr(nb, "cell_capacity") else "")
+        raise RuntimeError(f"the neighbour list overflowed {MAX_REALLOCATIONS} times in the chunk from step {int(sim.step)} "
+                           f"although each reallocation grew it ({sizes}): a particle may have left the scene's box, or "
+                           "the state is far denser than its packing; check the state, or allocate larger lists")
+    return retries
 
 
 def run(
@@ -640,23 +656,25 @@ def run(
         from tqdm.auto import tqdm
 
         bar = tqdm(total=n_steps, unit="step", desc="jaxdem", dynamic_ncols=True)
-    done, extra, extra_pairs, extra_walls = 0, 0, 0, 0
+    done, extra, extra_pairs, extra_walls, extra_cells, retries = 0, 0, 0, 0, 0, 0
     while done < total_records:
         n = min(per_chunk, total_records - done)  # the last chunk reuses the full chunks' program
         new, (t, k, obs) = _chunk(system, sim, per_chunk, every, fields, n)
         t, k, obs = t[:n], k[:n], jax.tree.map(lambda a: a[:n], obs)
         code = int(new.error)
         if code & NEIGHBOUR_OVERFLOW:
+            retries = _check_retries(retries, sim, new)
             if nl.capacity_overflow(new.neighbours):  # a row, a cell or the pair table is full: more slots
-                extra, extra_pairs, extra_walls = nl.grown_capacity(new.neighbours, extra, extra_pairs, extra_walls)
+                extra, extra_pairs, extra_walls, extra_cells = nl.grown_capacity(new.neighbours, extra, extra_pairs, extra_walls, extra_cells)
             else:  # a deforming periodic cell outgrew its grid within the chunk: a new grid, shorter chunks
                 if n == 1:
                     raise RuntimeError(f"the neighbour grid became too fine within one record ({every} steps); lower record_every")
                 per_chunk = max(1, n // 2)
             log.info("neighbour list overflow in steps %d-%d: reallocating (K = %d + %d) and re-running the chunk",
                      int(sim.step), int(sim.step) + n * every, sim.neighbours.idx.shape[1], extra)
-            sim = reallocate(sim, extra, extra_pairs, extra_walls)
+            sim = reallocate(sim, extra, extra_pairs, extra_walls, extra_cells)
             continue
+        retries = 0
         if code:
             err = SimulationError(code, int(new.error_step), int(new.error_particle))
             err.trajectory = _trajectory(times, steps, chunks)

@@ -155,6 +155,42 @@ def test_overflow_is_recovered_without_losing_steps():
     np.testing.assert_allclose(tight.state.force, roomy.state.force, rtol=1e-8, atol=1e-9 * float(np.abs(roomy.state.force).max()))
 
 
+def test_full_grid_cells_are_grown_and_the_run_recovers(monkeypatch):
+    """Cells sized for the spread-out start (today's occupancy alone, the dense-packing floor switched off) fill
+    as the cluster compacts; the runner gives the cells more places and re-runs the chunk (growing the rows
+    alone gave the same cells back and reallocated forever), with the trajectory of a roomy list."""
+    system, state = _cluster(3, n=100, walls=False, seed=5)
+    system = system.replace(dt=jnp.asarray(2e-6))
+    centre = state.position.mean(0)
+    state = state.replace(position=centre + 1.15 * (state.position - centre), velocity=-(state.position - centre) * 100.0)
+    roomy = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, capacity_multiplier=4.0), check=False)
+    monkeypatch.setattr(nl, "_DENSEST", {2: 1e-6, 3: 1e-6})
+    tight = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, capacity_multiplier=1.0), check=False)
+    c0 = tight.neighbours.cell_capacity
+    grown = []
+    spy = nl.grown_capacity
+    monkeypatch.setattr(nl, "grown_capacity", lambda nbrs, *a: grown.append(bool(nbrs.cell_full)) or spy(nbrs, *a))
+    roomy, ta = jd.run(system, roomy, 1000, record_every=250, record=("position",))
+    tight, tb = jd.run(system, tight, 1000, record_every=250, record=("position",))
+    assert any(grown) and tight.neighbours.cell_capacity > c0, "no grid cell filled: the test does not test anything"
+    np.testing.assert_array_equal(ta.step, tb.step)
+    np.testing.assert_allclose(tb["position"], ta["position"], rtol=0, atol=1e-12)
+
+
+def test_a_list_that_keeps_overflowing_stops_the_run_with_a_message(monkeypatch):
+    """Should a reallocation not cure an overflow, the runner stops after MAX_REALLOCATIONS re-runs of the chunk
+    with the sizes it reached, instead of reallocating forever."""
+    from jaxdem import simulate
+
+    system, state = _cluster(3, n=60, walls=False, seed=5)
+    sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius), check=False)
+    monkeypatch.setattr(simulate, "MAX_REALLOCATIONS", 2)
+    monkeypatch.setattr(simulate, "reallocate", lambda sim, *a: sim)  # a reallocation that cures nothing
+    flagged = sim.replace(neighbours=sim.neighbours.replace(full=jnp.array(True)))  # a row full at every re-run
+    with pytest.raises(RuntimeError, match="overflowed 2 times in the chunk from step 0"):
+        jd.run(system, flagged, 20)
+
+
 def test_remap_history_follows_the_pair():
     n = 4  # padding index
     old = jnp.array([[1, 2, n], [0, n, n], [0, 3, n], [2, n, n]])

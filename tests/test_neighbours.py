@@ -85,7 +85,12 @@ def test_full_cells_and_rows_are_flagged():
     nbrs = jd.NeighbourSearch.for_particles(x, r, box=[0.02] * 3).allocate(jnp.asarray(x))
     crowded = jnp.asarray(0.02 * 0.5 + 0.15 * (x - 0.01))  # everything squeezed into a few cells
     rebuilt = nl._build(nbrs, crowded, None)
-    assert bool(rebuilt.full) and bool(rebuilt.did_buffer_overflow)
+    assert bool(rebuilt.full) and bool(rebuilt.cell_full) and bool(rebuilt.did_buffer_overflow)
+    slots, _, _, cells = nl.grown_capacity(rebuilt, 0, 0, 0, 0)
+    assert slots >= 4 and cells >= 1  # a full cell asks for more places per cell, not only longer rows
+    search = jd.NeighbourSearch.for_particles(x, r, box=[0.02] * 3)
+    assert search.allocate(jnp.asarray(x), extra_cells=cells).cell_capacity == nbrs.cell_capacity + cells
+    assert not bool(nl._build(nbrs, jnp.asarray(x), None).cell_full)
 
 
 def test_shrunken_periodic_cell_makes_the_grid_too_fine():

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import NEIGHBOUR_OVERFLOW, SimulationError
 from ..neighbours import capacity_overflow, grown_capacity
-from ..simulate import reallocate, recorded_loop
+from ..simulate import _check_retries, reallocate, recorded_loop
 from .control import LabState, Stage, lab_step, start
 from .stress import box_extent, kinetic_stress
 
@@ -88,15 +88,16 @@ def run_stage(
     if len(stage.stress_controlled) != lab.sim.state.dim:
         raise ValueError(f"Stage has {len(stage.stress_controlled)} axes but the scene is {lab.sim.state.dim}-dimensional")
     total = n_steps // record_every
-    done, extra, extra_pairs, extra_walls, chunks, per_chunk = 0, 0, 0, 0, [], records_per_chunk
+    done, extra, extra_pairs, extra_walls, extra_cells, chunks, per_chunk, retries = 0, 0, 0, 0, 0, [], records_per_chunk, 0
     while done < total:
         n = min(per_chunk, total - done)  # the last chunk reuses the full chunks' program
         new, obs = _lab_chunk(system, stage, lab, per_chunk, record_every, n)
         obs = jax.tree.map(lambda a: a[:n], obs)
         code = int(new.sim.error)
         if code & NEIGHBOUR_OVERFLOW:
+            retries = _check_retries(retries, lab.sim, new.sim)
             if capacity_overflow(new.sim.neighbours):  # a row, a cell or the pair table is full: more slots
-                extra, extra_pairs, extra_walls = grown_capacity(new.sim.neighbours, extra, extra_pairs, extra_walls)
+                extra, extra_pairs, extra_walls, extra_cells = grown_capacity(new.sim.neighbours, extra, extra_pairs, extra_walls, extra_cells)
             else:  # the cell shrank past the grid's margin within the chunk: shorter chunks
                 if n == 1:
                     raise RuntimeError(
@@ -105,8 +106,9 @@ def run_stage(
                     )
                 per_chunk = max(1, n // 2)
             log.info("lab: neighbour list overflow: reallocating (K + %d, %d records per chunk) and re-running the chunk", extra, per_chunk)
-            lab = lab.replace(sim=reallocate(lab.sim, extra, extra_pairs, extra_walls))
+            lab = lab.replace(sim=reallocate(lab.sim, extra, extra_pairs, extra_walls, extra_cells))
             continue
+        retries = 0
         if code:
             raise SimulationError(code, int(new.sim.error_step), int(new.sim.error_particle))
         lab = new
