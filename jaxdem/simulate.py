@@ -597,14 +597,15 @@ def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_w
 MAX_REALLOCATIONS = 16
 
 
-def _check_retries(retries: int, sim: SimState, new: SimState) -> int:
-    """Count one more reallocation of the chunk that starts at ``sim``; refuse to go on forever."""
+def count_reallocation(retries: int, sim: SimState, new: SimState) -> int:
+    """Host-side, for a runner: one more reallocation of the chunk that starts at ``sim`` (``new``: its overflowed
+    end); a RuntimeError once the chunk has overflowed again after :data:`MAX_REALLOCATIONS` of them."""
     retries += 1
     if retries > MAX_REALLOCATIONS:
         nb = new.neighbours
         sizes = f"K = {nb.idx.shape[1]}" + (f", cell capacity {nb.cell_capacity}" if hasattr(nb, "cell_capacity") else "")
-        raise RuntimeError(f"the neighbour list overflowed {MAX_REALLOCATIONS} times in the chunk from step {int(sim.step)} "
-                           f"although each reallocation grew it ({sizes}): a particle may have left the scene's box, or "
+        raise RuntimeError(f"the neighbour list still overflowed after {MAX_REALLOCATIONS} reallocations in the chunk from step "
+                           f"{int(sim.step)}, each larger ({sizes}): a particle may have left the scene's box, or "
                            "the state is far denser than its packing; check the state, or allocate larger lists")
     return retries
 
@@ -663,7 +664,7 @@ def run(
         t, k, obs = t[:n], k[:n], jax.tree.map(lambda a: a[:n], obs)
         code = int(new.error)
         if code & NEIGHBOUR_OVERFLOW:
-            retries = _check_retries(retries, sim, new)
+            retries = count_reallocation(retries, sim, new)
             if nl.capacity_overflow(new.neighbours):  # a row, a cell or the pair table is full: more slots
                 extra, extra_pairs, extra_walls, extra_cells = nl.grown_capacity(new.neighbours, extra, extra_pairs, extra_walls, extra_cells)
             else:  # a deforming periodic cell outgrew its grid within the chunk: a new grid, shorter chunks

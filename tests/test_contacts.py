@@ -187,7 +187,7 @@ def test_a_list_that_keeps_overflowing_stops_the_run_with_a_message(monkeypatch)
     monkeypatch.setattr(simulate, "MAX_REALLOCATIONS", 2)
     monkeypatch.setattr(simulate, "reallocate", lambda sim, *a: sim)  # a reallocation that cures nothing
     flagged = sim.replace(neighbours=sim.neighbours.replace(full=jnp.array(True)))  # a row full at every re-run
-    with pytest.raises(RuntimeError, match="overflowed 2 times in the chunk from step 0"):
+    with pytest.raises(RuntimeError, match="still overflowed after 2 reallocations in the chunk from step 0"):
         jd.run(system, flagged, 20)
 
 

@@ -24,7 +24,7 @@ import numpy as np
 
 from ..errors import NEIGHBOUR_OVERFLOW, SimulationError
 from ..neighbours import capacity_overflow, grown_capacity
-from ..simulate import _check_retries, reallocate, recorded_loop
+from ..simulate import count_reallocation, reallocate, recorded_loop
 from .control import LabState, Stage, lab_step, start
 from .stress import box_extent, kinetic_stress
 
@@ -95,7 +95,7 @@ def run_stage(
         obs = jax.tree.map(lambda a: a[:n], obs)
         code = int(new.sim.error)
         if code & NEIGHBOUR_OVERFLOW:
-            retries = _check_retries(retries, lab.sim, new.sim)
+            retries = count_reallocation(retries, lab.sim, new.sim)
             if capacity_overflow(new.sim.neighbours):  # a row, a cell or the pair table is full: more slots
                 extra, extra_pairs, extra_walls, extra_cells = grown_capacity(new.sim.neighbours, extra, extra_pairs, extra_walls, extra_cells)
             else:  # the cell shrank past the grid's margin within the chunk: shorter chunks
