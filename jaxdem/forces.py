@@ -51,6 +51,7 @@ class Interactions(NamedTuple):
     pairs: "PairContacts | None" = None  # the same particle contacts once per listed pair (with a PairTable)
     listed_walls: "ListedWallContacts | None" = None  # the wall contacts once per listed pair (with a WallTable)
     contact_force: Array | None = None  # (N, dim) the particle and wall contact forces alone
+    pair_alarm: Any = None  # the reduction ``pair_alarm`` of interactions() gave over the pair table, or None
 
 
 class PairContacts(NamedTuple):
@@ -171,9 +172,14 @@ def _sum_over_pairs(sums: Array, out: ContactOutput, torque_j: Array | None, i: 
     return sums.at[jnp.concatenate([i, j])].add(rows)
 
 
-def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt):
-    """:func:`_listed_pair_model` on the pair table, and the sums of its forces and torques on the particles:
-    ``(output seen from i, torque about j or None, listed, i, j, sums)``, ``sums`` (N, dim [+ rot]).
+def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt, alarm=None):
+    """:func:`_listed_pair_model` on the pair table, the sums of its forces and torques on the particles, and
+    ``alarm`` reduced over the table: ``(output seen from i, torque about j or None, listed, i, j, sums,
+    alarm)``, ``sums`` (N, dim [+ rot]).
+
+    ``alarm(i, j, output)`` (or None) returns ``(code, first)``, two int32 scalars combined over blocks by
+    bitwise or and minimum: the runner's per-pair error checks, reduced inside the loop so that the loop
+    stacks no per-pair array for them (31k settle, float64: ~3 % of the step).
 
     A table of at least :data:`PAIR_BLOCKS_FROM` pairs is evaluated in blocks of :data:`PAIR_BLOCK` pairs, in a
     ``lax.scan`` that carries the sums: the gathers, the geometry, the law and the scatter-add of one block,
@@ -193,21 +199,26 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     blocks = -(-p // PAIR_BLOCK)
     if blocks <= 1 or p < PAIR_BLOCKS_FROM:
         out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, slot, history, dt)
-        return out, torque_j, listed, i, j, _sum_over_pairs(sums, out, torque_j, i, j)
+        return out, torque_j, listed, i, j, _sum_over_pairs(sums, out, torque_j, i, j), None if alarm is None else alarm(i, j, out)
     pad = blocks * PAIR_BLOCK - p
     slot = jnp.pad(slot, (0, pad), constant_values=idx.size).reshape(blocks, PAIR_BLOCK)
     history = jnp.pad(history, ((0, pad),) + ((0, 0),) * (history.ndim - 1)).reshape((blocks, PAIR_BLOCK) + history.shape[1:])
 
-    def block(sums, a):
+    def block(carry, a):
+        sums, raised = carry
         out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, a[0], a[1], dt)
-        return _sum_over_pairs(sums, out, torque_j, i, j), (out, torque_j, listed, i, j)
+        if alarm is not None:
+            code, first = alarm(i, j, out)
+            raised = (raised[0] | code, jnp.minimum(raised[1], first))
+        return (_sum_over_pairs(sums, out, torque_j, i, j), raised), (out, torque_j, listed, i, j)
 
-    sums, per_block = jax.lax.scan(block, sums, (slot, history))
+    none = None if alarm is None else (jnp.int32(0), jnp.int32(n))
+    (sums, raised), per_block = jax.lax.scan(block, (sums, none), (slot, history))
     out, torque_j, listed, i, j = jax.tree.map(lambda a: a.reshape((blocks * PAIR_BLOCK,) + a.shape[2:])[:p], per_block)
-    return out, torque_j, listed, i, j, sums
+    return out, torque_j, listed, i, j, sums, raised
 
 
-def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) -> tuple[ContactOutput, PairContacts, Array, Array]:
+def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt, alarm=None):
     """The contact model once per listed pair (a :class:`~jaxdem.neighbours.PairTable`).
 
     Seen from j the contact has normal -n, relative velocity -v and arm a_j = d - a_i
@@ -219,13 +230,13 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
     ``history`` is per pair, (P, H), in the table's order.
 
     Returns the per-slot outputs (gathered from the pairs; XLA drops the ones no
-    consumer reads), the per-pair outputs, and the sums over contacts of force
+    consumer reads), the per-pair outputs, the sums over contacts of force
     and torque on each particle (one segment sum, cheaper on CPU than row sums
-    of the (N, K) arrays).
+    of the (N, K) arrays), and ``alarm`` reduced over the pairs (:func:`_pairs_in_blocks`).
     """
     _check_layout(history, True)
     n = idx.shape[0]
-    out, torque_j, listed, i, j, sums = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt)
+    out, torque_j, listed, i, j, sums, raised = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt, alarm)
     odd = lambda a: nl.spread_pairs(pairs, a, -a)
     even = lambda a: nl.spread_pairs(pairs, a, a)
     force = sums[:, :state.dim]
@@ -240,7 +251,7 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt) 
         even(out.tangential_energy), odd(out.normal_damping_force), odd(out.tangential_damping_force), odd(out.tangential_spring_force),
         even(out.normal_stiffness),
     )
-    return per_slot, PairContacts(i, j, listed, out), force, torque
+    return per_slot, PairContacts(i, j, listed, out), force, torque, raised
 
 
 def compact_pairs(system, state: State, pairs) -> bool:
@@ -333,7 +344,7 @@ def _listed_wall_contacts(system, state: State, table, wall_history: Array, dt):
 
 
 def interactions(system, state: State, idx: Array, history: Array, wall_history: Array | None, dt, bonds=None, pairs=None,
-                 walls=None) -> Interactions:
+                 walls=None, pair_alarm=None) -> Interactions:
     """All forces and torques on the particles at ``state``.
 
     ``dt`` is the history increment: the step's dt, or 0 to evaluate forces
@@ -341,11 +352,13 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
     ``bonds`` is the :class:`~jaxdem.bonds.BondState` of a system with a bond
     law (``System.bonds``); its forces are added after the contacts.
     ``pairs`` and ``walls`` are the neighbour list's :class:`~jaxdem.neighbours.PairTable`
-    and :class:`~jaxdem.neighbours.WallTable`, if it has them.
+    and :class:`~jaxdem.neighbours.WallTable`, if it has them. ``pair_alarm(i, j, output)``
+    (optional) is reduced over a pair table's pairs as the contacts are evaluated
+    (:func:`_pairs_in_blocks`) and returned as ``Interactions.pair_alarm``.
     """
-    per_pair = None
+    per_pair, raised = None, None
     if compact_pairs(system, state, pairs):
-        pc, per_pair, force, torque = _pair_contacts(system, state, idx, pairs, history, dt)
+        pc, per_pair, force, torque, raised = _pair_contacts(system, state, idx, pairs, history, dt, pair_alarm)
         history = per_pair.output.history
     else:
         pc = particle_contacts(system, state, idx, history, dt)
@@ -375,4 +388,4 @@ def interactions(system, state: State, idx: Array, history: Array, wall_history:
         force = force + system.applied_force
     if system.damping is not None:
         force, torque = system.damping(force, torque, state.velocity, state.angular_velocity, state.mass, state.inertia)
-    return Interactions(force, torque, history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls, contact_force)
+    return Interactions(force, torque, history, wall_history, pc, wc, wall_force, bonds, per_pair, listed_walls, contact_force, raised)

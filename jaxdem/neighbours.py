@@ -247,16 +247,28 @@ def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTabl
     """The :class:`PairTable` of a symmetric full list ``idx`` (N, K), padded with N, for ``capacity`` pairs."""
     n, k = idx.shape
     flat_idx = idx.reshape(-1)
-    primary = (flat_idx < n) & (flat_idx > jnp.arange(n * k) // k)
-    rank = jnp.cumsum(primary) - 1
+    primary = (idx < n) & (idx > jnp.arange(n, dtype=jnp.int32)[:, None])  # (N, K)
+    # each primary slot's rank: the primary slots of the rows before (a cumsum over N) and of its own row before it
+    # (counted slot by slot: on XLA:CPU a cumsum or a reduction along a short axis is slow, 31,250 x 16: ~1.3 ms)
+    within, count = [], jnp.zeros(n, jnp.int32)
+    for slot_k in range(k):
+        count = count + jnp.where(primary[:, slot_k], 1, 0)
+        within.append(count)
+    rank = ((jnp.cumsum(count) - count)[:, None] + jnp.stack(within, axis=1) - 1).reshape(-1) if k else jnp.zeros(0, jnp.int32)
+    primary = primary.reshape(-1)
     overflow = jnp.any(rank >= capacity)
     slot = jnp.full(capacity + 1, n * k, jnp.int32).at[jnp.where(primary & (rank < capacity), rank, capacity)].set(
         jnp.arange(n * k, dtype=jnp.int32))[:capacity]
     listed = slot < n * k
     s = jnp.where(listed, slot, 0)
     i, j = s // k, jnp.where(listed, flat_idx[s], 0)
-    hit = idx[j] == i[:, None]  # j's slot for i: the list is symmetric, so there is one
-    mirror = jnp.where(listed & jnp.any(hit, axis=1), j * k + jnp.argmax(hit, axis=1), n * k)
+    # j's slot for i: the list is symmetric, so there is one (looked for slot by slot, as above)
+    row_j = idx[j]
+    found, at = jnp.zeros(capacity, bool), jnp.zeros(capacity, jnp.int32)
+    for slot_k in range(k):
+        hit = row_j[:, slot_k] == i
+        found, at = found | hit, jnp.where(hit & ~found, slot_k, at)
+    mirror = jnp.where(listed & found, j * k + at, n * k)
     p = jnp.arange(capacity, dtype=jnp.int32)
     source = jnp.full(n * k + 1, 2 * capacity, jnp.int32).at[jnp.where(listed, slot, n * k)].set(p).at[mirror].set(capacity + p)
     return PairTable(slot, source[:n * k].reshape(n, k), overflow if full is None else full | overflow)
@@ -376,7 +388,8 @@ def _offsets(grid: tuple, periodic: bool) -> np.ndarray:
 
 
 def _cell_coordinates(nb: CellList, x: Array) -> Array:
-    grid = jnp.asarray(nb.grid)
+    """Integer cell coordinates (N, dim), int32 (an int64 grid, the default with x64 on, made the search int64)."""
+    grid = jnp.asarray(nb.grid, jnp.int32)
     if nb.periodic:
         return jnp.floor(x * grid).astype(jnp.int32) % grid
     c = jnp.floor((x - jnp.asarray(nb.origin, x.dtype)) / jnp.asarray(nb.cell_size, x.dtype)).astype(jnp.int32)
@@ -398,61 +411,81 @@ def _sorted_by_cell(hashes: Array, cells: int) -> tuple[Array, Array]:
     return (key % n).astype(jnp.int32), (key // n).astype(jnp.int32)
 
 
-def _candidates(nb: CellList, x: Array, shape: Array | None):
-    """Candidate neighbours (M, N) from the sorted grid (M = 3^dim C per particle, one column per particle), the
-    in-range mask (M, N), and the cell-overflow flag.
-
-    Candidates run down the columns so that the count along them (:func:`_build`) is a loop of vector adds.
-    """
+def _sorted_grid(nb: CellList, x: Array) -> tuple[Array, Array, Array, Array]:
+    """The particles in the grid: their cell coordinates (N, dim), the flat hash of a cell, the (cells + 1, C)
+    table of each cell's particles (padded with N; the extra row: "no cell"), and the cell-overflow flag."""
     n = x.shape[0]
     grid = np.asarray(nb.grid)
     cells = int(np.prod(grid))
-    strides = jnp.asarray(np.concatenate([[1], np.cumprod(grid)[:-1]]), jnp.int32)
+    strides = [int(v) for v in np.concatenate([[1], np.cumprod(grid)[:-1]])]
+
+    def flat(c):  # multiply-adds: an integer dot product is a slow loop on XLA:CPU
+        return sum(c[..., d] * strides[d] for d in range(len(strides)))
+
     c = _cell_coordinates(nb, x)
-    hashes = c @ strides
+    hashes = flat(c)
     order, sorted_hash = _sorted_by_cell(hashes, cells)
     counts = jnp.bincount(hashes, length=cells)
     start = jnp.cumsum(counts) - counts  # first sorted slot of each cell
     rank = jnp.arange(n) - start[sorted_hash]
     cell_full = jnp.any(rank >= nb.cell_capacity)
-    table = jnp.full((cells + 1, nb.cell_capacity), n, jnp.int32)  # the extra row: "no cell"
+    table = jnp.full((cells + 1, nb.cell_capacity), n, jnp.int32)
     table = table.at[sorted_hash, rank].set(order, mode="drop")
-    nc = c[None, :, :] + jnp.asarray(_offsets(nb.grid, nb.periodic), jnp.int32)[:, None, :]  # (3^dim, N, dim)
-    if nb.periodic:
-        nh = (nc % jnp.asarray(grid)) @ strides
-    else:
-        inside = jnp.all((nc >= 0) & (nc < jnp.asarray(grid)), axis=-1)
-        nh = jnp.where(inside, nc @ strides, cells)
-    cand = jnp.moveaxis(table[nh], 2, 1).reshape(-1, n)  # (3^dim C, N)
-    xj = jnp.concatenate([x, x[:1]])[cand]
-    d = xj - x[None, :, :]
-    if shape is not None:
-        d = transform(shape, d - jnp.round(d))
-    in_range = (cand < n) & (cand != jnp.arange(n)[None, :]) & (dot(d, d) < nb.reach**2)
-    return cand, in_range, cell_full
+    return c, flat, table, cell_full
 
 
-def _running_count(mask: Array) -> Array:
-    """Inclusive count of ``mask`` (M, N) down each column, as int32: a scan of M vector adds.
+def _search(nb: CellList, x: Array, shape: Array | None, k: int | None) -> tuple[Array, Array | None, Array]:
+    """The particles within reach of each particle: (count (N,), rows (N, k) padded with N or None, cell_full).
 
-    On XLA:CPU ``jnp.cumsum`` along an axis is a reduce-window, ~10x slower here (8,192 x 135: 0.56 ms
-    against 5.8 ms along the rows).
+    A loop over the 3^dim neighbour cells: each pass gathers the C places of one neighbour cell of every
+    particle, (N, C), tests their distance and scatters the ones in range into the rows after those found
+    so far. Every array of a pass is O(N C) and stays in cache; the (3^dim C, N) candidates of all cells at
+    once did not (31,250 spheres: 4.2 million candidates, rebuilt in ~46 ms, most of it writing and reading
+    arrays of 17-34 MB; docs/design.md, "Neighbour search"). Rows hold their neighbours in the order of the
+    cells' offsets, then of the cells' places (their sorted index order). ``k = None``: count only.
     """
-    def add(count, row):
-        count = count + row.astype(jnp.int32)
-        return count, count
+    n = x.shape[0]
+    grid = np.asarray(nb.grid)
+    cells = int(np.prod(grid))
+    c, flat, table, cell_full = _sorted_grid(nb, x)
+    grid_i = jnp.asarray(grid, jnp.int32)
+    own = jnp.arange(n, dtype=jnp.int32)
+    xs = jnp.concatenate([x, x[:1]])
+    width = 1 if k is None else k + 1  # a row's k slots and one that takes what does not fit
 
-    return jax.lax.scan(add, jnp.zeros(mask.shape[1], jnp.int32), mask)[1]
+    def one_cell(carry, offset):
+        count, rows = carry
+        nc = c + offset
+        if nb.periodic:
+            nh = flat(nc % grid_i)
+        else:
+            nh = jnp.where(jnp.all((nc >= 0) & (nc < grid_i), axis=-1), flat(nc), cells)
+        cand = table[nh]  # (N, C)
+        d = xs[cand] - x[:, None, :]
+        if shape is not None:
+            d = transform(shape, d - jnp.round(d))
+        in_range = (cand < n) & (cand != own[:, None]) & (dot(d, d) < nb.reach**2)
+        at = []  # each one's slot in its row, counted place by place (a cumsum along a short axis is slow on XLA:CPU)
+        for place in range(cand.shape[1]):
+            count = count + jnp.where(in_range[:, place], 1, 0)
+            at.append(count - 1)
+        if k is not None:
+            at = jnp.stack(at, axis=1)
+            slot = jnp.where(in_range & (at < k), at, k)
+            rows = rows.at[(own * width)[:, None] + slot].set(cand)
+        return (count, rows), None
+
+    offsets = jnp.asarray(_offsets(nb.grid, nb.periodic), jnp.int32)
+    rows = jnp.full(n * width, n, jnp.int32)
+    (count, rows), _ = jax.lax.scan(one_cell, (jnp.zeros(n, jnp.int32), rows), offsets)
+    return count, None if k is None else rows.reshape(n, width)[:, :k], cell_full
 
 
 def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
     """Rebuild ``nb`` at positions ``x`` (fractional with a periodic ``shape``)."""
     n, k = nb.idx.shape
-    cand, in_range, cell_full = _candidates(nb, x, shape)
-    slot = _running_count(in_range) - 1
-    row_full = jnp.any(slot[-1] >= k)
-    slot = jnp.where(in_range & (slot < k), slot, k)
-    idx = jnp.full((k + 1, n), n, jnp.int32).at[slot, jnp.arange(n)[None, :]].set(cand)[:k].T
+    count, idx, cell_full = _search(nb, x, shape, k)
+    row_full = jnp.any(count > k)
     too_fine = jnp.array(False)
     if shape is not None:  # every grid cell must stay at least `reach` wide (axes of < 3 cells search all of theirs)
         widths = cell_widths(shape)
@@ -473,6 +506,17 @@ def _grid_for(extent: np.ndarray, reach: float, n: int) -> np.ndarray:
     return grid
 
 
+def _in_whole_blocks(capacity: int) -> int:
+    """A pair-table capacity, rounded up to whole blocks where :mod:`jaxdem.forces` evaluates the table in blocks
+    (``PAIR_BLOCK`` pairs each, from ``PAIR_BLOCKS_FROM``): a table that is not would be padded to whole blocks,
+    and its outputs cut back, every step (31k settle: 117,187 -> 131,072 pairs, the length the blocks had anyway)."""
+    from . import forces  # forces imports this module
+
+    if capacity < forces.PAIR_BLOCKS_FROM:
+        return capacity
+    return -(-capacity // forces.PAIR_BLOCK) * forces.PAIR_BLOCK
+
+
 def _table_size(wanted: float, largest: int, scale: int | None = None) -> int:
     """A table capacity: ``wanted`` rounded up to the next eighth of ``scale`` (default ``largest``, the most it
     can ever need), at most ``largest``.
@@ -487,8 +531,7 @@ def _table_size(wanted: float, largest: int, scale: int | None = None) -> int:
 # allocation runs on the host between chunks: jitted, so that it compiles a few programs per shape, not one per operation
 @jax.jit
 def _longest_row(nb: CellList, x: Array, shape: Array | None) -> Array:
-    _, in_range, _ = _candidates(nb, x, shape)
-    return jnp.max(jnp.sum(in_range, axis=0))
+    return jnp.max(_search(nb, x, shape, None)[0])
 
 
 @jax.jit
@@ -552,7 +595,7 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     else:
         wanted = max(search.capacity_multiplier * listed + int(extra_pairs), slot_pairs / 2, search.min_pairs)
         capacity = _table_size(wanted, slot_pairs)
-    nb = nb.replace(pairs=_pair_table_jit(nb.idx, capacity))
+    nb = nb.replace(pairs=_pair_table_jit(nb.idx, _in_whole_blocks(capacity)))
     if walls is None or radius is None:
         return nb
     position = jnp.asarray(position)

@@ -284,7 +284,8 @@ def advance(system: System, sim: SimState, list_update: str = "auto") -> tuple[S
             old, new = nl.walls_of(sim.neighbours), nl.walls_of(nbrs)
             wall_history = jax.lax.cond(nl.wall_table_changed(old, new), lambda h: nl.carry_wall_history(old, new, h), lambda h: h,
                                         wall_history)
-    inter = interactions(system, state, nbrs.idx, history, wall_history, dt, sim.bonds, nl.pairs_of(nbrs), nl.walls_of(nbrs))
+    inter = interactions(system, state, nbrs.idx, history, wall_history, dt, sim.bonds, nl.pairs_of(nbrs), nl.walls_of(nbrs),
+                         _pair_alarm(state, dt))
     state = state.replace(force=inter.force, torque=_torque(system, state, inter))
     state = half_kick(state, dt, rotation)
     ledger = sim.ledger
@@ -341,6 +342,30 @@ def _account(system: System, ledger: Ledger, state: State, nbrs, inter: Interact
     )
 
 
+def _pair_alarm(state: State, dt):
+    """The per-pair checks of :func:`_errors` as ``alarm(i, j, output) -> (code, first)``, two int32 scalars:
+    the error bits (an overlap deeper than MAX_OVERLAP_RATIO of the smaller radius, a contact stiffness that
+    puts dt above the pair's critical step) and the lower particle of the first pair that set one (N: none).
+
+    Evaluated by :func:`jaxdem.forces.interactions` on each block of a pair table as it goes, so that a
+    blocked table's loop stacks none of the per-pair arrays it reads. Padding pairs are inactive: zero
+    overlap and stiffness.
+    """
+    r = state.radius
+    inverse_mass = jnp.where(state.driven, 0.0, 1.0 / state.mass)
+
+    def alarm(i, j, out):
+        deep = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[i], r[j])
+        unstable = jnp.zeros_like(deep)
+        if state.clumps is None:
+            m_eff = 1.0 / jnp.maximum(inverse_mass[i] + inverse_mass[j], 1e-300)
+            unstable = dt * dt * out.normal_stiffness > 4.0 * m_eff
+        code = jnp.where(jnp.any(deep), EXCESSIVE_OVERLAP, 0) | jnp.where(jnp.any(unstable), UNSTABLE_STEP, 0)
+        return code.astype(jnp.int32), jnp.min(jnp.where(deep | unstable, i, state.count)).astype(jnp.int32)
+
+    return alarm
+
+
 def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     """This step's error bits, and the first particle that set one of them (-1: none).
 
@@ -364,15 +389,12 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
         if state.clumps is None:
             m_eff = 1.0 / jnp.maximum(inverse_mass[:, None] + inverse_mass[j], 1e-300)
             unstable = jnp.any(dt * dt * inter.particle.normal_stiffness > 4.0 * m_eff, axis=-1)
-    else:  # the same checks once per listed pair (the pair's lower index is reported)
-        i, j, out = inter.pairs.i, inter.pairs.j, inter.pairs.output
-        deep_pair = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[i], r[j])
-        unstable_pair = jnp.zeros_like(deep_pair)
-        if state.clumps is None:
-            m_eff = 1.0 / jnp.maximum(inverse_mass[i] + inverse_mass[j], 1e-300)
-            unstable_pair = dt * dt * out.normal_stiffness > 4.0 * m_eff
-        first_pair = jnp.min(jnp.where(deep_pair | unstable_pair, i, state.count))
-        deep_pairs, unstable_pairs = jnp.any(deep_pair), jnp.any(unstable_pair)
+    else:  # the same checks once per listed pair (the pair's lower index is reported), reduced as they were evaluated
+        raised = inter.pair_alarm
+        if raised is None:
+            raised = _pair_alarm(state, dt)(inter.pairs.i, inter.pairs.j, inter.pairs.output)
+        code, first_pair = raised
+        deep_pairs, unstable_pairs = (code & EXCESSIVE_OVERLAP) != 0, (code & UNSTABLE_STEP) != 0
         too_deep = unstable = jnp.zeros(state.count, bool)
     if inter.listed_walls is not None:  # once per listed particle-wall pair
         p, out = inter.listed_walls.particle, inter.listed_walls.output

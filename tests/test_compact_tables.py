@@ -131,17 +131,45 @@ def test_table_overflow_is_recovered_without_losing_steps():
     np.testing.assert_allclose(ta["position"], tb["position"], rtol=0, atol=1e-12)
 
 
-def test_compact_errors_name_the_particle():
-    """The per-pair error checks report the same bit and particle as the per-slot ones."""
+def test_compact_errors_name_the_particle(monkeypatch):
+    """The per-pair error checks report the same bit and particle as the per-slot ones, also when the pair table
+    is evaluated in blocks and the checks are reduced block by block (the first particle is the minimum over
+    the blocks: a second deep pair sits in a later block)."""
     system, state = _scene(3, n=40, seed=4, walls=False)
     x = np.asarray(state.position).copy()
     x[7] = x[3] + np.array([0.6, 0, 0]) * float(state.radius[3] + state.radius[7])  # pair (3, 7) overlaps by far more than R/2
+    x[38] = x[30] + np.array([0, 0.6, 0]) * float(state.radius[30] + state.radius[38])  # and (30, 38)
     state = state.replace(position=jnp.asarray(x))
-    for compact in (True, False):
+    for compact, block in ((True, None), (False, None), (True, 8)):
         sim = _pair(system, state, compact)
+        if block is not None:
+            monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+            monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
+            slot = np.asarray(sim.neighbours.pairs.slot)
+            first = slot // sim.neighbours.idx.shape[1]
+            assert sim.neighbours.pairs.capacity >= 4 * block
+            assert {3, 30} <= set(first[slot < sim.neighbours.idx.size].tolist())
+            assert int(np.flatnonzero(first == 30)[0]) // block > int(np.flatnonzero(first == 3)[0]) // block  # other blocks
         with pytest.raises(jd.SimulationError) as info:
             jd.run(system, sim, 10)
         assert info.value.code & errors.EXCESSIVE_OVERLAP and info.value.particle == 3 and info.value.step == 1
+
+
+def test_a_table_evaluated_in_blocks_is_allocated_in_whole_blocks(monkeypatch):
+    """A pair table long enough to be evaluated in blocks gets a whole number of blocks at allocation (so that
+    no step pads it and cuts its outputs back); a shorter one keeps the size the usual rule gives."""
+    system, state = _scene(3, n=100, seed=5)
+    usual = _pair(system, state, True).neighbours.pairs.capacity
+    block = 11
+    assert usual % block != 0
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", usual)
+    sim = _pair(system, state, True)
+    assert sim.neighbours.pairs.capacity == -(-usual // block) * block
+    grown = simulate.reallocate(sim, 0, sim.neighbours.pairs.capacity, 0)  # a reallocation too
+    assert grown.neighbours.pairs.capacity % block == 0 and grown.neighbours.pairs.capacity > sim.neighbours.pairs.capacity
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", usual + 1)
+    assert _pair(system, state, True).neighbours.pairs.capacity == usual
 
 
 def test_gradient_through_compact_tables_matches_per_slot():
