@@ -306,6 +306,7 @@ class NeighboursConfig(_Section):
     row_capacity: Annotated[int, Field(ge=0)] | None = None  # slots per particle for the densest state (LIGGGHTS' neigh_modify one); 0: sized for the initial state and grown by reallocation, the default except for particles.kind = "settle" (16)
     pair_capacity: Annotated[int, Field(ge=0)] | None = None  # pair-table entries (neigh_modify page); 0: sized for the initial state and grown by reallocation, the default except for particles.kind = "settle" (3.75 N)
     wall_capacity: Annotated[int, Field(ge=0)] | None = None  # particle-wall table entries; default 0: sized for the initial state and grown by reallocation
+    cell_capacity: Annotated[int, Field(ge=0)] | None = None  # particles per grid cell; 0: sized for a dense packing of the mean radius and grown by reallocation, the default except for particles.kind = "settle" (6)
 
 
 class OutputConfig(_Section):
@@ -840,12 +841,14 @@ def _table_sizes(cfg: RunConfig, n: int) -> dict:
     grown from the sparse lattice's, the default 250-sphere scene reallocated twice (K 4 -> 8 -> 16), each a new
     compiled chunk."""
     nb = cfg.neighbours
-    sizes = dict(row_capacity=nb.row_capacity, pair_capacity=nb.pair_capacity, wall_capacity=nb.wall_capacity)
+    sizes = dict(row_capacity=nb.row_capacity, pair_capacity=nb.pair_capacity, wall_capacity=nb.wall_capacity, cell_capacity=nb.cell_capacity)
     if cfg.particles.kind == "settle":
-        from .scenes import SETTLED_PAIRS_PER_PARTICLE, SETTLED_ROW_CAPACITY
+        from .scenes import SETTLED_CELL_CAPACITY, SETTLED_PAIRS_PER_PARTICLE, SETTLED_ROW_CAPACITY
 
         if sizes["row_capacity"] is None:
             sizes["row_capacity"] = SETTLED_ROW_CAPACITY
+        if sizes["cell_capacity"] is None:
+            sizes["cell_capacity"] = SETTLED_CELL_CAPACITY
         if sizes["pair_capacity"] is None:
             sizes["pair_capacity"] = int(np.ceil(SETTLED_PAIRS_PER_PARTICLE * n))
     return {k: v or None for k, v in sizes.items()}  # 0: none asked for

@@ -580,7 +580,7 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     r_mean = search.mean_radius
     particle = np.pi * r_mean**2 if dim == 2 else 4.0 / 3.0 * np.pi * r_mean**3
     dense = 2.0 * _DENSEST[dim] * cell_volume / particle
-    nb = nb.replace(cell_capacity=int(np.ceil(search.capacity_multiplier * max(occupancy, dense))) + int(extra_cells))
+    nb = nb.replace(cell_capacity=max(int(np.ceil(search.capacity_multiplier * max(occupancy, dense))), search.min_cell) + int(extra_cells))
     k = max(int(np.ceil(search.capacity_multiplier * int(_longest_row(nb, x, shape)))), search.min_row) + int(extra_capacity)
     nb = _build_jit(nb.replace(idx=jnp.zeros((n, max(k, 1)), jnp.int32)), x, shape)
     if not search.compact:
@@ -781,6 +781,7 @@ class NeighbourSearch:
       min_row, min_pairs: rows get at least ``min_row`` slots and the pair table at least ``min_pairs``
         entries at allocation (``for_particles(dense_fraction=...)``: a specimen made to be compacted
         sizes them for its dense state; cell lists only).
+      min_cell: the grid's cells get at least this many places at allocation (``for_particles(cell_capacity=)``).
       pair_capacity, wall_capacity: the sizes of the pair and the wall table the scene asks for (0: the
         heuristic sizes). An allocation uses them exactly, below the heuristic floors (half the slots' pairs,
         one wall pair per particle), whenever they hold today's pairs; a table that overflows them is
@@ -803,12 +804,14 @@ class NeighbourSearch:
     min_pairs: int = 0
     pair_capacity: int = 0
     wall_capacity: int = 0
+    min_cell: int = 0
     _fns: Any = dataclasses.field(default=None, compare=False, repr=False)
 
     @classmethod
     def for_particles(cls, position, radius, skin: float | None = None, capacity_multiplier: float = 1.25, brute_force: bool = False,
                       box=None, cell=None, backend: str = "cells", compact: bool = True, dense_fraction: float | None = None,
-                      row_capacity: int | None = None, pair_capacity: int | None = None, wall_capacity: int | None = None):
+                      row_capacity: int | None = None, pair_capacity: int | None = None, wall_capacity: int | None = None,
+                      cell_capacity: int | None = None):
         """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark).
 
         With a periodic ``cell`` the list is built in fractional coordinates
@@ -821,7 +824,10 @@ class NeighbourSearch:
         a previous run (as LIGGGHTS' ``neigh_modify one`` / ``page``): at least ``row_capacity`` slots per row,
         and tables of exactly ``pair_capacity`` pairs and ``wall_capacity`` particle-wall pairs while they hold
         the listed ones (cell lists only). A state that outgrows them is reallocated as usual, so a size that is
-        too small costs a reallocation, never a contact.
+        too small costs a reallocation, never a contact. ``cell_capacity``: at least this many particles per
+        grid cell (the estimate for a dense packing, 5 for the settle scene's cells of 2.2 R, is exceeded
+        where a random bed happens to put 6 centres in one cell: a reallocation and a new compiled chunk
+        mid-run, ~20 s of the 31k settle).
         """
         radius = np.asarray(radius)
         r_max = float(radius.max())
@@ -834,7 +840,8 @@ class NeighbourSearch:
             raise ValueError(f"backend must be one of {BACKENDS}; got {backend!r}")
         if dense_fraction is not None and not 0 < dense_fraction < 1:
             raise ValueError(f"dense_fraction must be in (0, 1); got {dense_fraction}")
-        for name, value in (("row_capacity", row_capacity), ("pair_capacity", pair_capacity), ("wall_capacity", wall_capacity)):
+        for name, value in (("row_capacity", row_capacity), ("pair_capacity", pair_capacity), ("wall_capacity", wall_capacity),
+                            ("cell_capacity", cell_capacity)):
             if value is not None and (int(value) != value or value < 1):
                 raise ValueError(f"{name} must be a positive integer; got {value!r}")
         min_row = min_pairs = 0
@@ -844,7 +851,7 @@ class NeighbourSearch:
         min_row = max(min_row, int(row_capacity or 0))
         common = dict(capacity_multiplier=capacity_multiplier, brute_force=brute_force, backend=backend, mean_radius=float(radius.mean()),
                       compact=compact, min_row=min_row, min_pairs=min_pairs, pair_capacity=int(pair_capacity or 0),
-                      wall_capacity=int(wall_capacity or 0))
+                      wall_capacity=int(wall_capacity or 0), min_cell=int(cell_capacity or 0))
         if cell is not None:
             from .cell import check
 

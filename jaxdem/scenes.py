@@ -24,6 +24,9 @@ SETTLE_SPEED = 0.01
 #: (LIGGGHTS' ``neigh_modify one`` / ``page``), so its fall does not outgrow the lattice's sizes twice.
 SETTLED_ROW_CAPACITY = 16
 SETTLED_PAIRS_PER_PARTICLE = 3.75
+#: places per grid cell (of width 2.2 R) for the settled bed: the dense-packing estimate gives 5, and the 31k float32
+#: settle filled a cell with 6 at step ~7,000 (a reallocation and a new compiled chunk mid-run; docs/performance.md)
+SETTLED_CELL_CAPACITY = 6
 
 
 def settle_lattice(a: int) -> tuple[np.ndarray, np.ndarray, float]:
@@ -52,12 +55,13 @@ def settle_box(a: int) -> list[float]:
 
 
 def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool = False, skin: float = 2.0e-4, capacity_multiplier: float = 1.25,
-           row_capacity: int | None = None, pair_capacity: int | None = None, wall_capacity: int | None = None):
+           row_capacity: int | None = None, pair_capacity: int | None = None, wall_capacity: int | None = None,
+           cell_capacity: int | None = None):
     """The settle benchmark: a x a x 2a spheres falling into an open box (N = 2 a^3).
 
     Hertz + Mindlin with history, E = 5 MPa, nu = 0.3, e = 0.5, mu = 0.5,
     walls of the same material, g = -9.81 z, dt = 1e-5 s, skin 0.2 R. ``row_capacity``, ``pair_capacity``,
-    ``wall_capacity``: the neighbour list's sizes (:meth:`NeighbourSearch.for_particles`; default: grown
+    ``wall_capacity``, ``cell_capacity``: the neighbour list's sizes (:meth:`NeighbourSearch.for_particles`; default: grown
     as the pack forms).
     """
     pos, vel, width = settle_lattice(a)
@@ -67,7 +71,8 @@ def settle(a: int = 8, dt: float = 1.0e-5, dtype=jnp.float64, track_energy: bool
     state = _cast(state, dtype)
     system = System(ContactModel(Hertz(), Mindlin()), _cast(mats, dtype), jnp.asarray(dt, dtype), gravity=jnp.asarray([0.0, 0.0, -9.81], dtype), track_energy=track_energy)
     search = NeighbourSearch.for_particles(pos, np.full(len(pos), SETTLE_RADIUS), skin=skin, capacity_multiplier=capacity_multiplier, box=settle_box(a),
-                                           row_capacity=row_capacity, pair_capacity=pair_capacity, wall_capacity=wall_capacity)
+                                           row_capacity=row_capacity, pair_capacity=pair_capacity, wall_capacity=wall_capacity,
+                                           cell_capacity=cell_capacity)
     return system, state, search
 
 

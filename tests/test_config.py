@@ -37,6 +37,8 @@ def test_settle_lattice_tables_are_sized_for_the_settled_bed():
     n = 2 * 5**3
     search = config.build(config.validate({})).search
     assert (search.min_row, search.pair_capacity, search.wall_capacity) == (scenes.SETTLED_ROW_CAPACITY, int(np.ceil(3.75 * n)), 0)
+    assert search.min_cell == scenes.SETTLED_CELL_CAPACITY
+    assert config.build(config.validate({"neighbours": {"cell_capacity": 9}})).search.min_cell == 9
     nbrs = search.allocate(jnp.asarray(config.build(config.validate({})).state.position))
     assert nbrs.idx.shape[1] >= scenes.SETTLED_ROW_CAPACITY and nbrs.pairs.capacity == int(np.ceil(3.75 * n))
     own = config.build(config.validate({"neighbours": {"row_capacity": 12, "pair_capacity": 700, "wall_capacity": 90}})).search
@@ -44,7 +46,7 @@ def test_settle_lattice_tables_are_sized_for_the_settled_bed():
     grown = config.build(config.validate({"neighbours": {"row_capacity": 0, "pair_capacity": 0}})).search
     assert (grown.min_row, grown.pair_capacity) == (scenes.settle(5)[2].min_row, 0)
     lattice = config.build(config.validate({"particles": {"kind": "lattice", "shape": [4, 4, 4], "spacing": 2.2e-3, "radius": 1e-3}})).search
-    assert (lattice.min_row, lattice.pair_capacity) == (0, 0)  # other kinds: grown as before
+    assert (lattice.min_row, lattice.pair_capacity, lattice.min_cell) == (0, 0, 0)  # other kinds: grown as before
     with pytest.raises(config.ConfigError, match=r"neighbours\.pair_capacity"):
         config.validate({"neighbours": {"pair_capacity": -1}})
 

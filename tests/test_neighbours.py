@@ -91,6 +91,14 @@ def test_full_cells_and_rows_are_flagged():
     search = jd.NeighbourSearch.for_particles(x, r, box=[0.02] * 3)
     assert search.allocate(jnp.asarray(x), extra_cells=cells).cell_capacity == nbrs.cell_capacity + cells
     assert not bool(nl._build(nbrs, jnp.asarray(x), None).cell_full)
+    # a scene's own cell capacity is a floor (the estimate wins above it); extra places are added to it
+    floor = nbrs.cell_capacity + 3
+    sized = jd.NeighbourSearch.for_particles(x, r, box=[0.02] * 3, cell_capacity=floor)
+    assert sized.allocate(jnp.asarray(x)).cell_capacity == floor
+    assert sized.allocate(jnp.asarray(x), extra_cells=2).cell_capacity == floor + 2
+    assert jd.NeighbourSearch.for_particles(x, r, box=[0.02] * 3, cell_capacity=1).allocate(jnp.asarray(x)).cell_capacity == nbrs.cell_capacity
+    with pytest.raises(ValueError, match="cell_capacity"):
+        jd.NeighbourSearch.for_particles(x, r, cell_capacity=0)
 
 
 def test_shrunken_periodic_cell_makes_the_grid_too_fine():
