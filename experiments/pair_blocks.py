@@ -3,6 +3,7 @@
     python experiments/pair_blocks.py 25 --blocks 16384,12288,8192,4096,0            # 31,250 spheres, float64
     python experiments/pair_blocks.py 25 --precision 32 --blocks 16384,12288,8192
     python experiments/pair_blocks.py 16 --steps0 6000 --from-block --blocks 0,16384  # 8,192: blocks below the threshold
+    python experiments/pair_blocks.py 25 --precision 32 --steps0 2000 --blocks 16384,16384n  # blocks of padding skipped or not
 
 Runs the settle scene to ``steps0`` (the settled state is cached in the
 temporary directory, shared with ``experiments/memory_order.py``), then
@@ -12,7 +13,9 @@ evaluation), checks that the trajectories agree, and times the scans
 alternated in one process; prints the fastest and the median per block size
 (docs/performance.md and docs/design.md, "Large pair tables are evaluated in
 blocks", sixteenth session). ``--from-block`` blocks any table of more than one
-block (``PAIR_BLOCKS_FROM`` = the block), to measure the loop below its threshold.
+block (``PAIR_BLOCKS_FROM`` = the block), to measure the loop below its threshold. A
+block size written with an ``n`` (``16384n``) evaluates the blocks of padding
+only too (``forces.SKIP_EMPTY_BLOCKS`` off; eighteenth session).
 """
 
 from __future__ import annotations
@@ -44,9 +47,11 @@ def main(argv=None):
     system, settled, search = settled_state(args.a, args.precision, args.steps0)
     sim = jd.init(system, settled, search)
     print(f"N = {n}, float{args.precision}, step {args.steps0}: pair table of {neighbours.pairs_of(sim.neighbours).capacity} pairs")
-    default = (forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM)
+    default = (forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM, forces.SKIP_EMPTY_BLOCKS)
     runs = {}
-    for block in (int(b) for b in args.blocks.split(",")):
+    for name in args.blocks.split(","):
+        block = int(name.rstrip("n"))
+        forces.SKIP_EMPTY_BLOCKS = not name.endswith("n")
         if block == 0:
             forces.PAIR_BLOCKS_FROM = 1 << 62  # never in blocks
         else:
@@ -56,8 +61,8 @@ def main(argv=None):
         f = jax.jit(lambda s: simulate.rollout(system, s, args.steps)).lower(sim).compile()  # traced now: reads PAIR_BLOCK
         end = f(sim)
         assert int(end.error) == 0
-        runs[block] = (f, end, [], time.perf_counter() - t0)
-    forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM = default
+        runs[name] = (f, end, [], time.perf_counter() - t0)
+    forces.PAIR_BLOCK, forces.PAIR_BLOCKS_FROM, forces.SKIP_EMPTY_BLOCKS = default
     first = next(iter(runs.values()))[1].state.position
     names = list(runs)
     for k in range(args.reps):
@@ -69,7 +74,7 @@ def main(argv=None):
     for block in names:
         f, end, t, compile_s = runs[block]
         t = sorted(t)
-        label = "whole" if block == 0 else str(block)
+        label = "whole" if block == "0" else block
         print(f"  blocks of {label:>6s}: fastest {t[0]:.3f}  median {t[len(t) // 2]:.3f} ms/step  (compile {compile_s:.1f} s, "
               f"max |x - x_first| {float(jnp.abs(end.state.position - first).max()):.1e} m)")
 

@@ -142,6 +142,8 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
 #: (experiments/pair_blocks.py)
 PAIR_BLOCK = 16384
 PAIR_BLOCKS_FROM = 6 * PAIR_BLOCK
+#: whether a block of padding only is skipped (:func:`_pairs_in_blocks`; off only to measure what it saves)
+SKIP_EMPTY_BLOCKS = True
 
 
 def _listed_pair_model(system, state: State, idx: Array, slot: Array, history: Array, dt):
@@ -189,8 +191,13 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     117k in blocks). The
     scan's stacked outputs are written block by block (dynamic-update-slices); XLA drops the ones no consumer
     reads, so with the sums inside the scan a settle step stacks only the new history. Below
-    :data:`PAIR_BLOCKS_FROM` the loop costs more than it saves. The table is padded to whole blocks (padding
-    pairs are not listed and add zero to particle 0) and the outputs cut back to it.
+    :data:`PAIR_BLOCKS_FROM` the loop costs more than it saves. A table allocated by
+    :mod:`jaxdem.neighbours` has whole blocks; another is padded to whole blocks (padding pairs are not listed
+    and add zero to particle 0) and the outputs cut back to it. The table is compacted, its listed pairs
+    first, so a block whose first pair is padding is padding only: a ``lax.cond`` skips it (zero outputs, the
+    model's own for pairs that are not listed). A table sized for a scene's densest state is mostly padding
+    before that state forms (the 31k settle at step 2,000: 48k listed pairs of 131k, 4.2 against 6.8 ms per
+    step in float32; settled, 112.5k: 8.3 against 9.3 ms in float64).
     """
     n, dim = state.position.shape
     width = dim + (state.angular_velocity.shape[1] if system.model.needs_rotation else 0)
@@ -204,13 +211,21 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     slot = jnp.pad(slot, (0, pad), constant_values=idx.size).reshape(blocks, PAIR_BLOCK)
     history = jnp.pad(history, ((0, pad),) + ((0, 0),) * (history.ndim - 1)).reshape((blocks, PAIR_BLOCK) + history.shape[1:])
 
-    def block(carry, a):
+    def evaluated(carry, a):
         sums, raised = carry
         out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, a[0], a[1], dt)
         if alarm is not None:
             code, first = alarm(i, j, out)
             raised = (raised[0] | code, jnp.minimum(raised[1], first))
         return (_sum_over_pairs(sums, out, torque_j, i, j), raised), (out, torque_j, listed, i, j)
+
+    def block(carry, a):
+        if not SKIP_EMPTY_BLOCKS:
+            return evaluated(carry, a)
+        # the table is compacted (its listed pairs first), so a block whose first pair is padding is all padding:
+        # its outputs are those of pairs that are not listed, zero, and it adds nothing to the sums
+        empty = jax.tree.map(lambda t: jnp.zeros(t.shape, t.dtype), jax.eval_shape(evaluated, carry, a)[1])
+        return jax.lax.cond(a[0][0] < idx.size, evaluated, lambda carry, a: (carry, empty), carry, a)
 
     none = None if alarm is None else (jnp.int32(0), jnp.int32(n))
     (sums, raised), per_block = jax.lax.scan(block, (sums, none), (slot, history))

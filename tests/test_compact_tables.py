@@ -310,9 +310,18 @@ def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluat
     (_, whole), g_whole = run(capacity)
     (_, blocked), g_blocked = run(capacity // 3 + 1)  # three blocks, the last one padded
     assert capacity % (capacity // 3 + 1) != 0
-    assert int(np.sum(np.asarray(whole.neighbours.pairs.slot) < whole.neighbours.idx.size)) > 0
+    listed = int(np.sum(np.asarray(whole.neighbours.pairs.slot) < whole.neighbours.idx.size))
+    assert listed > 0
     assert float(np.abs(np.asarray(whole.history)).max()) > 0, "no tangential history: the test tests nothing"
     np.testing.assert_allclose(blocked.state.position, whole.state.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(blocked.history, whole.history, rtol=0, atol=1e-18)
     np.testing.assert_allclose(g_blocked, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
     assert float(np.abs(g_whole).max()) > 0
+    # blocks of padding only are skipped (the table is compacted, its listed pairs first): the same again
+    small = max(capacity // 12, 1)
+    monkeypatch.setattr(forces, "PAIR_BLOCK", small)
+    assert -(-capacity // small) * small - listed >= small, "no block of padding only: the test tests nothing"
+    (_, skipped), g_skipped = run(small)
+    np.testing.assert_allclose(skipped.state.position, whole.state.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(skipped.history, whole.history, rtol=0, atol=1e-18)
+    np.testing.assert_allclose(g_skipped, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
