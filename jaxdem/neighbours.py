@@ -468,7 +468,8 @@ def _search(nb: CellList, x: Array, shape: Array | None, k: int | None) -> tuple
         at = []  # each one's slot in its row, counted place by place (a cumsum along a short axis is slow on XLA:CPU)
         for place in range(cand.shape[1]):
             count = count + jnp.where(in_range[:, place], 1, 0)
-            at.append(count - 1)
+            if k is not None:
+                at.append(count - 1)
         if k is not None:
             at = jnp.stack(at, axis=1)
             slot = jnp.where(in_range & (at < k), at, k)

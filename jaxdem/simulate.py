@@ -390,10 +390,7 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
             m_eff = 1.0 / jnp.maximum(inverse_mass[:, None] + inverse_mass[j], 1e-300)
             unstable = jnp.any(dt * dt * inter.particle.normal_stiffness > 4.0 * m_eff, axis=-1)
     else:  # the same checks once per listed pair (the pair's lower index is reported), reduced as they were evaluated
-        raised = inter.pair_alarm
-        if raised is None:
-            raised = _pair_alarm(state, dt)(inter.pairs.i, inter.pairs.j, inter.pairs.output)
-        code, first_pair = raised
+        code, first_pair = inter.pair_alarm  # advance() passes _pair_alarm to interactions()
         deep_pairs, unstable_pairs = (code & EXCESSIVE_OVERLAP) != 0, (code & UNSTABLE_STEP) != 0
         too_deep = unstable = jnp.zeros(state.count, bool)
     if inter.listed_walls is not None:  # once per listed particle-wall pair
