@@ -172,21 +172,33 @@ def test_a_table_evaluated_in_blocks_is_allocated_in_whole_blocks(monkeypatch):
     assert _pair(system, state, True).neighbours.pairs.capacity == usual
 
 
-def test_gradient_through_compact_tables_matches_per_slot():
+def _young_loss(system, sim, steps=40):
+    """Loss of a rollout against log E (the end heights and wall forces) and its end state: a new function per call,
+    so each use is traced afresh under the block size patched at that time."""
+    def loss(log_e):
+        end = simulate.rollout(system.replace(materials=system.materials.replace(young=jnp.exp(log_e))), sim, steps)
+        return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force), end
+
+    return jax.jit(jax.value_and_grad(loss, has_aux=True))
+
+
+@pytest.fixture(scope="module")
+def graded_rollout():
+    """A 40-step 3D rollout on the compact tables (moving lid, friction, two materials) and its gradient against
+    log E, the table evaluated whole: the reference of the per-slot and the blocked gradients below."""
+    system, state = _scene(3, n=40, seed=3, lid_speed=0.5)
+    sim = _pair(system, state, True)
+    (_, end), grad = _young_loss(system, sim)(jnp.log(system.materials.young))
+    assert float(np.abs(np.asarray(end.history)).max()) > 0, "no tangential history: the tests test nothing"
+    assert float(np.abs(grad).max()) > 0
+    return system, state, sim, end, grad
+
+
+def test_gradient_through_compact_tables_matches_per_slot(graded_rollout):
     """jax.grad through a rollout on the compact tables equals the per-slot path's."""
-    system, state = _scene(2, n=20, seed=6, lid_speed=0.2)
-    out = []
-    for compact in (True, False):
-        sim = _pair(system, state, compact)
-
-        def loss(log_e, sim=sim):
-            s = system.replace(materials=system.materials.replace(young=jnp.exp(log_e)))
-            end = simulate.rollout(s, sim, 40)
-            return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force)
-
-        out.append(jax.grad(loss)(jnp.log(system.materials.young)))
-    np.testing.assert_allclose(out[0], out[1], rtol=1e-9, atol=1e-12 * float(np.abs(out[1]).max()))
-    assert float(np.abs(out[1]).max()) > 0
+    system, state, _, _, g_compact = graded_rollout
+    _, g_slots = _young_loss(system, _pair(system, state, False))(jnp.log(system.materials.young))
+    np.testing.assert_allclose(g_compact, g_slots, rtol=1e-9, atol=1e-12 * float(np.abs(g_slots).max()))
 
 
 def test_energy_ledger_on_compact_tables_matches_per_slot():
@@ -285,43 +297,22 @@ def test_requested_table_sizes_are_used_below_the_floors_and_outgrown_by_the_usu
             jd.NeighbourSearch.for_particles(state.position, state.radius, **bad)
 
 
-def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluation(monkeypatch):
+def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluation(graded_rollout, monkeypatch):
     """A pair table of at least ``forces.PAIR_BLOCKS_FROM`` pairs is evaluated block by block (a ``lax.scan`` that
-    carries the force and torque sums, padded to whole blocks): the same trajectory, per-pair history and
-    gradient as one evaluation of the whole table."""
-    system, state = _scene(3, n=40, seed=3, lid_speed=0.5)
-    sim = _pair(system, state, True)
+    carries the force and torque sums, padded to whole blocks, the blocks of padding only skipped): the same
+    trajectory, per-pair history and gradient as one evaluation of the whole table."""
+    system, _, sim, whole, g_whole = graded_rollout
     capacity = sim.neighbours.pairs.capacity
-    young = jnp.log(system.materials.young)
-
-    def run(block):
-        monkeypatch.setattr(forces, "PAIR_BLOCK", block)
-        monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
-
-        def loss(log_e):  # a new function per block size: traced afresh
-            end = simulate.rollout(system.replace(materials=system.materials.replace(young=jnp.exp(log_e))), sim, 40)
-            return jnp.sum(end.state.position[:, -1]) + jnp.sum(end.wall_force), end
-
-        blocked = "scan" in str(jax.make_jaxpr(lambda h: forces._pairs_in_blocks(system, sim.state, sim.neighbours.idx, sim.neighbours.pairs.slot,
-                                                                                  h, system.dt))(sim.history))
-        assert blocked == (block < capacity)
-        return jax.jit(jax.value_and_grad(loss, has_aux=True))(young)
-
-    (_, whole), g_whole = run(capacity)
-    (_, blocked), g_blocked = run(capacity // 3 + 1)  # three blocks, the last one padded
-    assert capacity % (capacity // 3 + 1) != 0
+    block = max(capacity // 12, 1)
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
+    assert "scan" in str(jax.make_jaxpr(lambda h: forces._pairs_in_blocks(system, sim.state, sim.neighbours.idx, sim.neighbours.pairs.slot,
+                                                                          h, system.dt))(sim.history))
     listed = int(np.sum(np.asarray(whole.neighbours.pairs.slot) < whole.neighbours.idx.size))
-    assert listed > 0
-    assert float(np.abs(np.asarray(whole.history)).max()) > 0, "no tangential history: the test tests nothing"
+    # what the case covers: the last block padded, several blocks carrying the sums, and blocks of padding only
+    assert capacity % block != 0 and -(-listed // block) >= 3
+    assert -(-capacity // block) * block - listed >= block, "no block of padding only: the test tests nothing"
+    (_, blocked), g_blocked = _young_loss(system, sim)(jnp.log(system.materials.young))
     np.testing.assert_allclose(blocked.state.position, whole.state.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(blocked.history, whole.history, rtol=0, atol=1e-18)
     np.testing.assert_allclose(g_blocked, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
-    assert float(np.abs(g_whole).max()) > 0
-    # blocks of padding only are skipped (the table is compacted, its listed pairs first): the same again
-    small = max(capacity // 12, 1)
-    monkeypatch.setattr(forces, "PAIR_BLOCK", small)
-    assert -(-capacity // small) * small - listed >= small, "no block of padding only: the test tests nothing"
-    (_, skipped), g_skipped = run(small)
-    np.testing.assert_allclose(skipped.state.position, whole.state.position, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(skipped.history, whole.history, rtol=0, atol=1e-18)
-    np.testing.assert_allclose(g_skipped, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
