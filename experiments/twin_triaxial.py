@@ -76,7 +76,8 @@ def main(argv=None):
     t_prep = time.perf_counter() - t0
     window = args.window or None
     model = make_model(system, lab, n_iso, n_shear, every, window, rate)
-    truth = jax.jit(model)({k: jnp.asarray(v) for k, v in TRUE.items()})
+    # strongly typed like the fit's parameters (a weakly typed Python float would compile the model a second time)
+    truth = jax.jit(model)({k: jnp.asarray(v, dtype=jax.dtypes.canonicalize_dtype(float)) for k, v in TRUE.items()})
     curves = [Curve(name, np.asarray(x)[1:], np.asarray(y)[1:]) for name, (x, y) in truth.items()]  # drop eps_a = 0
     space = ParameterSpace([Parameter("E", 3 * TRUE["E"], 1e7, 1e10, log=True), Parameter("mu", TRUE["mu"] / 3, 0.01, 2.0, log=True)])
 

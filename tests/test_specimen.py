@@ -169,9 +169,15 @@ def _loose(n, friction, seed=3):
     return jd.System(model=jd.ContactModel(jd.Hertz(), jd.Mindlin()), materials=mats, dt=jnp.asarray(1e-5)), state
 
 
-def test_radius_expansion_reaches_the_target_porosity_in_equilibrium():
+@pytest.fixture(scope="module")
+def expanded():
+    """100 frictional spheres grown by radius expansion to porosity 0.45 in a wall box (one run for two tests)."""
     system, state = _loose(100, 0.3)
-    rep = compact.expand_radii(system, state, [0.0, 0.0, 0.0], [L, L, L], porosity=0.45, stages=6, relax_steps=300)
+    return system, state, compact.expand_radii(system, state, [0.0, 0.0, 0.0], [L, L, L], porosity=0.45, stages=6, relax_steps=300)
+
+
+def test_radius_expansion_reaches_the_target_porosity_in_equilibrium(expanded):
+    system, state, rep = expanded
     assert abs(rep.porosity - 0.45) < 0.005
     # worst contact at ~30 kPa on E = 10 MPa spheres (mean delta/R ~ 0.08): no runaway overlap
     assert rep.unbalanced_force_ratio < 1e-2 and rep.max_overlap_ratio < 0.3 and rep.wall_stress > 0
@@ -300,11 +306,10 @@ def test_later_compaction_densifies_the_under_compacted_layer(layered_2d):
     assert res.lid_stress[1] > res.lid_stress[0]  # the bottom layer now carries a larger stress than its own compaction gave it
 
 
-def test_quality_report_of_a_compacted_specimen():
+def test_quality_report_of_a_compacted_specimen(expanded):
     from jaxdem import specimen
 
-    system, state = _loose(100, 0.3)
-    rep = compact.expand_radii(system, state, [0.0, 0.0, 0.0], [L, L, L], porosity=0.45, stages=6, relax_steps=300)
+    system, _, rep = expanded
     q = specimen.quality(rep.sim, system, [0.0, 0.0, 0.0], [L, L, L], layers=3)
     # the analysis clips the parts of spheres pressed into the walls (delta ~ 0.1 R at 30 kPa): slightly more pore space
     assert rep.porosity <= float(q.porosity) < rep.porosity + 0.005
