@@ -243,6 +243,14 @@ class PairTable:
         return self.slot.shape[0]
 
 
+UNROLLED_PLACES = 32
+"""Grid cells of at most this many places (and list rows of at most this many slots) are counted by unrolled
+adds in :func:`_search` and :func:`pair_table` (fastest on XLA:CPU); wider ones by a cumsum (and an argmax),
+whose compile time does not grow with the width. Wide cells are those of small periodic
+specimens, whose few grid cells (2 x 2 x 2 for 60 spheres) hold all the particles: 149 places unrolled made the
+rebuild a 12 s compilation and a specimen's compaction chunk 19 s (docs/design.md, "Neighbour search")."""
+
+
 def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTable:
     """The :class:`PairTable` of a symmetric full list ``idx`` (N, K), padded with N, for ``capacity`` pairs."""
     n, k = idx.shape
@@ -250,11 +258,16 @@ def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTabl
     primary = (idx < n) & (idx > jnp.arange(n, dtype=jnp.int32)[:, None])  # (N, K)
     # each primary slot's rank: the primary slots of the rows before (a cumsum over N) and of its own row before it
     # (counted slot by slot: on XLA:CPU a cumsum or a reduction along a short axis is slow, 31,250 x 16: ~1.3 ms)
-    within, count = [], jnp.zeros(n, jnp.int32)
-    for slot_k in range(k):
-        count = count + jnp.where(primary[:, slot_k], 1, 0)
-        within.append(count)
-    rank = ((jnp.cumsum(count) - count)[:, None] + jnp.stack(within, axis=1) - 1).reshape(-1) if k else jnp.zeros(0, jnp.int32)
+    if k <= UNROLLED_PLACES:
+        within, count = [], jnp.zeros(n, jnp.int32)
+        for slot_k in range(k):
+            count = count + jnp.where(primary[:, slot_k], 1, 0)
+            within.append(count)
+        within = jnp.stack(within, axis=1) if k else jnp.zeros((n, 0), jnp.int32)
+    else:  # wide rows: one cumsum (unrolled, the adds compile K-long chains)
+        within = jnp.cumsum(primary, axis=1, dtype=jnp.int32)
+        count = within[:, -1]
+    rank = ((jnp.cumsum(count) - count)[:, None] + within - 1).reshape(-1)
     primary = primary.reshape(-1)
     overflow = jnp.any(rank >= capacity)
     slot = jnp.full(capacity + 1, n * k, jnp.int32).at[jnp.where(primary & (rank < capacity), rank, capacity)].set(
@@ -264,10 +277,14 @@ def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTabl
     i, j = s // k, jnp.where(listed, flat_idx[s], 0)
     # j's slot for i: the list is symmetric, so there is one (looked for slot by slot, as above)
     row_j = idx[j]
-    found, at = jnp.zeros(capacity, bool), jnp.zeros(capacity, jnp.int32)
-    for slot_k in range(k):
-        hit = row_j[:, slot_k] == i
-        found, at = found | hit, jnp.where(hit & ~found, slot_k, at)
+    if k <= UNROLLED_PLACES:
+        found, at = jnp.zeros(capacity, bool), jnp.zeros(capacity, jnp.int32)
+        for slot_k in range(k):
+            hit = row_j[:, slot_k] == i
+            found, at = found | hit, jnp.where(hit & ~found, slot_k, at)
+    else:
+        hit = row_j == i[:, None]
+        found, at = jnp.any(hit, axis=1), jnp.argmax(hit, axis=1).astype(jnp.int32)
     mirror = jnp.where(listed & found, j * k + at, n * k)
     p = jnp.arange(capacity, dtype=jnp.int32)
     source = jnp.full(n * k + 1, 2 * capacity, jnp.int32).at[jnp.where(listed, slot, n * k)].set(p).at[mirror].set(capacity + p)
@@ -465,13 +482,18 @@ def _search(nb: CellList, x: Array, shape: Array | None, k: int | None) -> tuple
         if shape is not None:
             d = transform(shape, d - jnp.round(d))
         in_range = (cand < n) & (cand != own[:, None]) & (dot(d, d) < nb.reach**2)
-        at = []  # each one's slot in its row, counted place by place (a cumsum along a short axis is slow on XLA:CPU)
-        for place in range(cand.shape[1]):
-            count = count + jnp.where(in_range[:, place], 1, 0)
+        if cand.shape[1] <= UNROLLED_PLACES:
+            at = []  # each one's slot in its row, counted place by place (a cumsum along a short axis is slow on XLA:CPU)
+            for place in range(cand.shape[1]):
+                count = count + jnp.where(in_range[:, place], 1, 0)
+                if k is not None:
+                    at.append(count - 1)
             if k is not None:
-                at.append(count - 1)
+                at = jnp.stack(at, axis=1)
+        else:  # wide cells: the same counts by one cumsum (the unrolled adds would compile C-long chains)
+            at = count[:, None] + jnp.cumsum(in_range, axis=1, dtype=jnp.int32) - 1
+            count = at[:, -1] + 1
         if k is not None:
-            at = jnp.stack(at, axis=1)
             slot = jnp.where(in_range & (at < k), at, k)
             rows = rows.at[(own * width)[:, None] + slot].set(cand)
         return (count, rows), None

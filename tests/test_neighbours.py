@@ -78,6 +78,34 @@ def test_periodic_grid_of_fewer_than_three_cells_lists_each_pair_once():
     assert listed(nbrs.idx) == within(x, search.cutoff + search.skin, cell)
 
 
+@pytest.mark.parametrize("periodic", [True, False])
+def test_wide_cells_and_rows_are_counted_alike_unrolled_and_by_cumsum(periodic, monkeypatch):
+    """Cells and rows wider than ``UNROLLED_PLACES`` are counted by a cumsum, narrower ones by unrolled adds:
+    both give the same rows in the same order and the same pair table (slots, mirrors, sources), bit for bit."""
+    rng = np.random.default_rng(7)
+    n = 60
+    r = rng.uniform(0.8e-3, 1.2e-3, n)
+    side = 9e-3 if periodic else 6e-3  # 2 x 2 x 2 grid cells either way
+    cell = Cell.create([side] * 3) if periodic else None
+    x = rng.uniform(0, side, (n, 3))
+    search = jd.NeighbourSearch.for_particles(x, r, cell=cell, box=None if periodic else [side] * 3, capacity_multiplier=3.5)
+    nb = search.allocate(jnp.asarray(x), cell=cell)
+    shape = None if cell is None else cell.shape
+    frac = jnp.asarray(x) if cell is None else cell.fractional(jnp.asarray(x))
+    k, capacity = nb.idx.shape[1], 4 * n
+    assert nb.cell_capacity > nl.UNROLLED_PLACES and k > nl.UNROLLED_PLACES, "narrow cells and rows: the test tests nothing"
+    out = []
+    for places in (10**6, 0):  # every width unrolled, then every width by cumsum
+        monkeypatch.setattr(nl, "UNROLLED_PLACES", places)
+        count, rows, _ = jax.jit(lambda x: nl._search(nb, x, shape, k))(frac)  # a fresh trace per setting
+        table = jax.jit(lambda idx: nl.pair_table(idx, capacity))(rows)
+        out.append((count, rows, table.slot, table.source, table.full))
+    assert int(np.asarray(out[0][0]).max()) > nl.UNROLLED_PLACES // 4  # rows with many neighbours were counted
+    for a, b in zip(*out):
+        np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
+    assert listed(out[1][1]) == within(x, search.cutoff + search.skin, cell)
+
+
 def test_full_cells_and_rows_are_flagged():
     rng = np.random.default_rng(4)
     x = rng.uniform(0, 0.02, (200, 3))
