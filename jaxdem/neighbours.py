@@ -264,7 +264,7 @@ def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTabl
             count = count + jnp.where(primary[:, slot_k], 1, 0)
             within.append(count)
         within = jnp.stack(within, axis=1) if k else jnp.zeros((n, 0), jnp.int32)
-    else:  # wide rows: one cumsum (unrolled, the adds compile K-long chains)
+    else:  # wide rows: one cumsum (unrolled adds would compile K-long chains)
         within = jnp.cumsum(primary, axis=1, dtype=jnp.int32)
         count = within[:, -1]
     rank = ((jnp.cumsum(count) - count)[:, None] + within - 1).reshape(-1)

@@ -188,6 +188,8 @@ def graded_rollout():
     log E, the table evaluated whole: the reference of the per-slot and the blocked gradients below."""
     system, state = _scene(3, n=40, seed=3, lid_speed=0.5)
     sim = _pair(system, state, True)
+    assert "scan" not in str(jax.make_jaxpr(lambda h: forces._pairs_in_blocks(system, sim.state, sim.neighbours.idx, sim.neighbours.pairs.slot,
+                                                                              h, system.dt))(sim.history)), "not one evaluation"
     (_, end), grad = _young_loss(system, sim)(jnp.log(system.materials.young))
     assert float(np.abs(np.asarray(end.history)).max()) > 0, "no tangential history: the tests test nothing"
     assert float(np.abs(grad).max()) > 0

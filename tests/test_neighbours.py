@@ -94,13 +94,13 @@ def test_wide_cells_and_rows_are_counted_alike_unrolled_and_by_cumsum(periodic, 
     frac = jnp.asarray(x) if cell is None else cell.fractional(jnp.asarray(x))
     k, capacity = nb.idx.shape[1], 4 * n
     assert nb.cell_capacity > nl.UNROLLED_PLACES and k > nl.UNROLLED_PLACES, "narrow cells and rows: the test tests nothing"
-    out = []
+    wide, out = nl.UNROLLED_PLACES, []
     for places in (10**6, 0):  # every width unrolled, then every width by cumsum
         monkeypatch.setattr(nl, "UNROLLED_PLACES", places)
         count, rows, _ = jax.jit(lambda x: nl._search(nb, x, shape, k))(frac)  # a fresh trace per setting
         table = jax.jit(lambda idx: nl.pair_table(idx, capacity))(rows)
         out.append((count, rows, table.slot, table.source, table.full))
-    assert int(np.asarray(out[0][0]).max()) > nl.UNROLLED_PLACES // 4  # rows with many neighbours were counted
+    assert int(np.asarray(out[0][0]).max()) > wide // 4  # rows with many neighbours were counted
     for a, b in zip(*out):
         np.testing.assert_array_equal(np.asarray(a), np.asarray(b))
     assert listed(out[1][1]) == within(x, search.cutoff + search.skin, cell)
