@@ -59,7 +59,9 @@ def main():
     for radius in (1e-5, 1.0):
         rows.append(row(f"R = {radius:g} m, float32", radius=radius, dtype=jnp.float32))
     rows.append(row("float32 at |x| = 50 R", offset=0.05, dtype=jnp.float32))
-    rows.append(row("float32 at |x| = 1000 R", offset=1.0, dtype=jnp.float32))
+    rows.append(row("float32 at |x| = 1000 R (compensated)", offset=1.0, dtype=jnp.float32))
+    rows.append(row("float32 at |x| = 5000 R (compensated)", offset=5.0, dtype=jnp.float32))
+    rows.append(row("float32 at |x| = 1e5 R", offset=100.0, dtype=jnp.float32))
     rows.append(row("float64 at |x| = 1000 R", offset=1.0))
     rows.append(row("size ratio 1:10, elastic", ratio=10.0, restitution=1.0))
     rows.append(row("delta_max / R = 0.1 (1.6 m/s), elastic", speed=1.6, restitution=1.0))
@@ -88,7 +90,10 @@ def main():
                       *rows, "",
                       "Reading: stiffness over seven decades, radii over five (float32 included), a 1:10 size ratio and overlaps "
                       "of 0.1 R give the closed forms to the discretisation error of t_c/100 (overlap +5e-5). float32 is accurate "
-                      "near the origin and refused where its spacing exceeds 1e-5 R_min (`simulate.check_resolution`). The "
+                      "near the origin; beyond 1e-5 R_min of spacing (~80 R_min from the origin) `init` switches on compensated "
+                      "positions (`jaxdem.compensated`: each coordinate keeps what its rounding cut off, the drift is an error-free "
+                      "sum), which keep it as accurate up to 1e-3 R_min of spacing (~8,000 R_min); beyond that it is refused "
+                      "(`simulate.check_resolution`). Plain float32 at 5000 R gives e = -0.27 (`tests/test_compensated.py`). The "
                       "overdamped end (e = 1e-3) achieves e = 0.014 whatever dt (0.0139 at t_c/100, 0.0141 at t_c/400): LIGGGHTS' "
                       "damping maps e to the damping ratio by the linear-spring relation, which Hertz contacts follow only "
                       "approximately at very small e (e = 0.05 gives 0.048 at t_c/100, 0.0495 at t_c/400). A dt above the critical step is refused by `init`, and with the check "

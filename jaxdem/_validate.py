@@ -31,9 +31,31 @@ def require(name: str, value, ok, allowed: str) -> None:
     if not np.all(good):
         bad = arr[~good] if arr.ndim else arr
         where = "" if arr.ndim == 0 else f" at index {np.argwhere(~good)[0].tolist()}"
-        first = np.ravel(bad)[0]
+        first = np.ravel(bad)[0].item()  # a Python scalar: "nan", not "np.float64(nan)"
         raise ValueError(f"{name} must be {allowed}; got {first!r}{where}")
 
 
 def require_finite(name: str, value) -> None:
     require(name, value, np.isfinite, "finite (no NaN or inf)")
+
+
+def real(name: str, value) -> float:
+    """``value`` as a float, refusing what is not a real scalar (a string, a bool, an array, None)."""
+    try:
+        arr = np.asarray(value)
+    except Exception:  # noqa: BLE001 - anything numpy cannot read is not a number
+        arr = np.asarray(None)
+    if arr.ndim != 0 or arr.dtype.kind not in "iuf":
+        raise ValueError(f"{name} must be a real number; got {value!r}")
+    return float(arr)
+
+
+def count(name: str, value) -> int:
+    """A positive integer (an int, or a float with an integer value such as 500.0)."""
+    try:
+        v = real(name, value)
+    except ValueError:
+        v = None
+    if v is None or not np.isfinite(v) or int(v) != v or v < 1:
+        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    return int(v)

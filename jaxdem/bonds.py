@@ -51,6 +51,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from . import compensated
 from ._pytree import pytree_dataclass, static_field
 from ._validate import require
 from .contact.geometry import cross, dot, sphere_sphere
@@ -207,7 +208,7 @@ def bond_forces(law, bonds: BondState, state: State, dt):
     """
     i, j = bonds.pairs[:, 0], bonds.pairs[:, 1]
     dim = state.dim
-    dx = state.position[j] - state.position[i]
+    dx = compensated.difference(state.position, state.position_residual, i, j)
     if state.cell is not None:
         dx = state.cell.minimum_image(dx)
     w = state.angular_velocity

@@ -304,7 +304,8 @@ def attach(state, materials, body, method: str = "exact", resolution: int = 96, 
     dtype = state.position.dtype
     clumps = Clumps(jnp.asarray(body, jnp.int32), jnp.asarray(offset, dtype), jnp.asarray(com, dtype), jnp.asarray(vel, dtype),
                     jnp.asarray(q, dtype), jnp.asarray(w, dtype), jnp.asarray(mb, dtype), jnp.asarray(inertia, dtype))
-    return follow(state.replace(mass=jnp.asarray(mass, dtype), clumps=clumps))
+    # compensated positions (jaxdem.compensated) do not reach clumps: init refuses a clump scene too far from the origin
+    return follow(state.replace(mass=jnp.asarray(mass, dtype), clumps=clumps, position_residual=None))
 
 
 def place(centres, radii, positions, orientations=None, key=None):

@@ -197,6 +197,7 @@ class ContactConfig(_Section):
     stiffness_ratio: Positive = 2.0 / 7.0  # k_t / k_n for the linear tangential spring
     clip_tensile: bool = False  # Hertz end-of-contact rule: true clips the total normal force at zero (raises e; docs/design.md)
     tangential_damping: bool = True
+    tangential_convention: Literal["capped", "liggghts"] = "capped"  # mindlin, linear: dashpot capped with the spring, or LIGGGHTS' step
     yield_pressure: Positive | None = None  # Pa, Thornton limiting contact pressure p_y (required with normal = "thornton")
     rolling: Literal["none", "constant", "spring", "jiang"] = "none"  # rolling resistance: constant torque, Iwashita-Oda spring, Jiang
     rolling_friction: NonNegative = 0.0  # mu_r (constant, spring): |M_r| <= mu_r R* |F_n|
@@ -716,8 +717,8 @@ def _model(c: ContactConfig):
 
     normal = {"hertz": lambda: Hertz(clip_tensile=c.clip_tensile), "linear": lambda: LinearSpringDashpot(c.stiffness),
               "thornton": lambda: Thornton(leaf(c.yield_pressure))}[c.normal]()
-    tangential = {"mindlin": lambda: Mindlin(damped=c.tangential_damping),
-                  "linear": lambda: LinearCoulomb(c.stiffness_ratio, damped=c.tangential_damping),
+    tangential = {"mindlin": lambda: Mindlin(damped=c.tangential_damping, convention=c.tangential_convention),
+                  "linear": lambda: LinearCoulomb(c.stiffness_ratio, damped=c.tangential_damping, convention=c.tangential_convention),
                   "mindlin_deresiewicz": MindlinDeresiewicz,
                   "none": lambda: None}[c.tangential]()
     rolling = {"none": lambda: None,

@@ -31,6 +31,7 @@ import jax
 import jax.numpy as jnp
 from jax import Array
 
+from . import compensated
 from . import neighbours as nl
 from ._fusion import evaluated_once
 from .contact.geometry import Contact, cross, sphere_plane, sphere_sphere
@@ -71,7 +72,10 @@ def branch_vectors(state: State, idx: Array) -> tuple[Array, Array, Array]:
     Also returns the gather index (padding slots point at particle 0).
     """
     j = jnp.where(idx < state.count, idx, 0)
-    dx, dv = _periodic_image(state, state.position[j] - state.position[:, None], state.velocity[:, None] - state.velocity[j])
+    dx = state.position[j] - state.position[:, None]
+    if state.position_residual is not None:  # compensated positions (jaxdem.compensated)
+        dx = dx + (state.position_residual[j] - state.position_residual[:, None])
+    dx, dv = _periodic_image(state, dx, state.velocity[:, None] - state.velocity[j])
     return dx, dv, j
 
 
@@ -83,6 +87,26 @@ def _periodic_image(state: State, dx: Array, dv: Array) -> tuple[Array, Array]:
     return dx, dv - state.cell.affine_velocity(dx)
 
 
+def _inertias(system, state: State, i, j=None):
+    """The moments of inertia of bodies i (and j) where the model has a rolling law (for ``Contact.rolling_inertia``), else None."""
+    if system.model.rolling is None:
+        return None
+    return state.inertia[i] if j is None else (state.inertia[i], state.inertia[j])
+
+
+def wall_residual(state: State, p=None, w=None) -> Array | None:
+    """Position residuals of particles ``p`` minus those of wall points ``w`` (:mod:`jaxdem.compensated`), or None.
+
+    Without ``p`` and ``w``: every particle with every wall, (N, W, dim)."""
+    if state.position_residual is None:
+        return None
+    walls = state.walls
+    r_wall = jnp.zeros_like(walls.point) if walls.point_residual is None else walls.point_residual
+    if p is None:
+        return state.position_residual[:, None] - r_wall[None]
+    return state.position_residual[p] - r_wall[w]
+
+
 def particle_pairs(system, state: State, idx: Array) -> tuple[Contact, PairMaterial]:
     """Contacts and effective materials of every (particle, neighbour slot) pair, (N, K)."""
     dx, dv, j = branch_vectors(state, idx)
@@ -92,7 +116,7 @@ def particle_pairs(system, state: State, idx: Array) -> tuple[Contact, PairMater
         valid = valid & state.clumps.apart(j)
     c = sphere_sphere(
         dx, dv, w[:, None], w[j], state.radius[:, None], state.radius[j], state.mass[:, None], state.mass[j],
-        valid, system.model.needs_rotation,
+        valid, system.model.needs_rotation, _inertias(system, state, (slice(None), None), j),
     )
     return c, system.materials.pair(state.material[:, None], state.material[j])
 
@@ -103,6 +127,7 @@ def wall_pairs(system, state: State) -> tuple[Contact, PairMaterial]:
     c = sphere_plane(
         state.position[:, None], state.velocity[:, None], state.angular_velocity[:, None], state.radius[:, None], state.mass[:, None],
         walls.point[None], walls.normal[None], walls.velocity[None], system.model.needs_rotation,
+        residual=wall_residual(state), inertia=_inertias(system, state, (slice(None), None)),
     )
     return c, system.materials.pair(state.material[:, None], walls.material[None, :])
 
@@ -126,11 +151,12 @@ def listed_pairs(system, state: State, idx: Array, slot: Array) -> tuple[Contact
 
 def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[Contact, PairMaterial]:
     """Contacts and effective materials of the pairs (i, j), (P,), seen from i (``listed``: real pairs)."""
-    dx, dv = _periodic_image(state, state.position[j] - state.position[i], state.velocity[i] - state.velocity[j])
+    dx, dv = _periodic_image(state, compensated.difference(state.position, state.position_residual, i, j), state.velocity[i] - state.velocity[j])
     if state.clumps is not None:  # members of one rigid clump never interact
         listed = listed & state.clumps.apart(j, i)
     w = state.angular_velocity
-    c = sphere_sphere(dx, dv, w[i], w[j], state.radius[i], state.radius[j], state.mass[i], state.mass[j], listed, system.model.needs_rotation)
+    c = sphere_sphere(dx, dv, w[i], w[j], state.radius[i], state.radius[j], state.mass[i], state.mass[j], listed, system.model.needs_rotation,
+                      _inertias(system, state, i, j))
     return c, system.materials.pair(state.material[i], state.material[j])
 
 
@@ -327,6 +353,7 @@ def listed_wall_pairs(system, state: State, table) -> tuple[Contact, PairMateria
     c = sphere_plane(
         state.position[p], state.velocity[p], state.angular_velocity[p], state.radius[p], state.mass[p],
         walls.point[table.wall], walls.normal[table.wall], walls.velocity[table.wall], system.model.needs_rotation,
+        residual=wall_residual(state, p, table.wall), inertia=_inertias(system, state, p),
     )
     return c._replace(active=c.active & listed), system.materials.pair(state.material[p], walls.material[table.wall])
 

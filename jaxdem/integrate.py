@@ -15,13 +15,15 @@ the book's central-difference (leapfrog) scheme written at whole steps.
 
 Driven particles keep their velocity and spin; walls translate with theirs.
 In a periodic cell the drift also deforms the cell (:func:`jaxdem.cell.drift`).
+With compensated positions (float32 far from the origin) the drift is an
+error-free sum (:mod:`jaxdem.compensated`).
 """
 
 from __future__ import annotations
 
 import jax.numpy as jnp
 
-from . import clump, quaternion
+from . import clump, compensated, quaternion
 from .cell import drift as periodic_drift
 from .state import State
 
@@ -53,9 +55,19 @@ def drift(state: State, dt, rotation: bool) -> State:
         position, cell = periodic_drift(state.position, state.velocity, state.cell, dt)
         orientation = None if state.orientation is None else advance_orientation(state.orientation, state.angular_velocity, dt)
         return state.replace(position=position, cell=cell, orientation=orientation)
-    state = state.replace(position=state.position + dt * state.velocity)
+    if state.position_residual is None:
+        state = state.replace(position=state.position + dt * state.velocity)
+    else:  # float32 far from the origin: no step lost to rounding (jaxdem.compensated)
+        position, residual = compensated.drift(state.position, state.position_residual, dt * state.velocity)
+        state = state.replace(position=position, position_residual=residual)
     if state.orientation is not None:
         state = state.replace(orientation=advance_orientation(state.orientation, state.angular_velocity, dt))
     if state.walls is not None:
-        state = state.replace(walls=state.walls.replace(point=state.walls.point + dt * state.walls.velocity))
+        walls = state.walls
+        if walls.point_residual is None:
+            walls = walls.replace(point=walls.point + dt * walls.velocity)
+        else:
+            point, residual = compensated.drift(walls.point, walls.point_residual, dt * walls.velocity)
+            walls = walls.replace(point=point, point_residual=residual)
+        state = state.replace(walls=walls)
     return _clumps(state, clump.drift, dt)

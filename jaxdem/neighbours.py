@@ -588,7 +588,8 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     else:
         x, shape = jnp.asarray(position), None
         pos = np.asarray(position)
-        lower = pos.min(0) if search.box is None else np.minimum(pos.min(0), 0.0)
+        # the grid's lower corner: the box's (the origin for a box given as an extent), or the particles' if lower
+        lower = pos.min(0) if search.box is None else np.minimum(pos.min(0), 0.0 if search.box_lower is None else np.asarray(search.box_lower))
         extent = np.asarray(search.box) if search.box is not None else pos.max(0) - lower
         extent = np.maximum(extent, reach)
         grid = _grid_for(extent, reach, n)
@@ -791,8 +792,11 @@ class NeighbourSearch:
       capacity_multiplier: head-room on the row length K (and the grid's cell
         capacity) at allocation.
       brute_force: use :class:`AllPairs` instead of a cell list.
-      box: extent of the region for the cell grid, from the origin (free space:
-        particles outside it are still found, in the boundary cells).
+      box: extent of the region for the cell grid (free space: particles
+        outside it are still found, in the boundary cells), from ``box_lower``.
+      box_lower: the region's lower corner (``for_particles``: the particles'
+        bounding box less R_max + skin/2 without a box, ``lower`` of
+        ``box=(lower, upper)``); ``None``: the origin (a ``box`` given as an extent).
       periodic: the list is built in the fractional coordinates of a periodic
         :class:`~jaxdem.cell.Cell` (minimum image; ``allocate`` needs the cell).
       backend: ``"cells"`` (:class:`CellList`) or ``"jax-md"`` (the reference).
@@ -818,6 +822,7 @@ class NeighbourSearch:
     capacity_multiplier: float = 1.25
     brute_force: bool = False
     box: Any = None
+    box_lower: Any = None
     periodic: bool = False
     backend: str = "cells"
     mean_radius: float = 0.0
@@ -838,7 +843,8 @@ class NeighbourSearch:
         """A search sized for these radii; default skin 0.2 R_max (as in the settle benchmark).
 
         With a periodic ``cell`` the list is built in fractional coordinates
-        (``box`` is then ignored). ``dense_fraction``: the packing will be compacted to about this solid
+        (``box`` is then ignored). ``box``: the region the particles will occupy, an extent from the origin
+        (dim,) or ``(lower, upper)``; default their bounding box (:attr:`box`). ``dense_fraction``: the packing will be compacted to about this solid
         fraction (a lab specimen's consolidation), so its rows are sized for that state from the start
         (:func:`dense_neighbour_counts`) instead of growing through a reallocation, and a new compiled chunk,
         each time the compaction outgrows them.
@@ -891,10 +897,16 @@ class NeighbourSearch:
                     fractional_coordinates=True, disable_cell_list=True,
                 )
             return cls(2 * r_max, skin, box=None, periodic=True, _fns=fns, **common)
-        if box is None:
+        box_lower = None
+        if box is None:  # the particles' bounding box with a margin of R_max + skin/2 each side (far from the origin too)
             pos = np.asarray(position)
-            box = np.maximum(pos.max(0) - pos.min(0), 0) + 2 * r_max + skin
+            box, box_lower = np.maximum(pos.max(0) - pos.min(0), 0) + 2 * r_max + skin, pos.min(0) - (r_max + 0.5 * skin)
         box = np.asarray(box, dtype=float)
+        if box.ndim == 2:  # (lower, upper)
+            if box.shape[0] != 2 or np.any(box[1] <= box[0]):
+                raise ValueError(f"box must be an extent (dim,) or (lower, upper) with upper > lower; got {box.tolist()}")
+            box, box_lower = box[1] - box[0], box[0]
+        common["box_lower"] = None if box_lower is None else tuple(float(v) for v in box_lower)
         fns = None
         if backend == "jax-md":
             partition, space = _jax_md()

@@ -29,6 +29,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from . import compensated
 from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
 from .contact.model import ContactModel
@@ -163,6 +164,7 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         state.validate()
         system.materials.validate()
         check_step(float(system.dt), system, state, bonds)
+        state = compensate_if_needed(state)
         check_resolution(state)
         count, worst = overlaps(state)
         if count:
@@ -203,8 +205,29 @@ def slot_history(sim: SimState) -> Array:
     return nl.slot_history(nl.pairs_of(sim.neighbours), sim.history)
 
 
-#: the largest float spacing of the coordinates, relative to the smallest radius, that ``init`` accepts
-MAX_RESOLUTION_RATIO = 1e-5
+MAX_RESOLUTION_RATIO = compensated.MAX_RESOLUTION_RATIO
+COMPENSATED_RESOLUTION_RATIO = compensated.COMPENSATED_RESOLUTION_RATIO
+
+
+def _resolution(state: State) -> tuple[float, float, float]:
+    """(largest |coordinate| of particles and wall points, its float spacing, R_min)."""
+    extent = float(jnp.max(jnp.abs(state.position)))
+    if state.walls is not None and state.walls.count:
+        extent = max(extent, float(jnp.max(jnp.abs(state.walls.point))))
+    return extent, float(np.spacing(np.asarray(extent, state.position.dtype))), float(jnp.min(state.radius))
+
+
+def compensate_if_needed(state: State) -> State:
+    """``state`` with compensated positions (:func:`jaxdem.compensated.enable`) where its coordinates' spacing
+    exceeds :data:`MAX_RESOLUTION_RATIO` R_min and the scene allows them (free space, no clumps); else unchanged."""
+    if state.position_residual is not None or state.cell is not None or state.clumps is not None:
+        return state
+    extent, spacing, r_min = _resolution(state)
+    if not compensated.needed(extent, state.position.dtype, r_min):
+        return state
+    log.info("%s coordinates reach |x| = %.3g m (spacing %.3g m = %.2g R_min): compensated positions switched on "
+             "(jaxdem.compensated)", np.dtype(state.position.dtype).name, extent, spacing, spacing / r_min)
+    return compensated.enable(state)
 
 
 def check_resolution(state: State) -> None:
@@ -213,22 +236,28 @@ def check_resolution(state: State) -> None:
     A contact's overlap is a difference of coordinates: at |x| the float spacing
     is eps |x| (float32: eps = 1.2e-7), so far from the origin a step's motion
     and a contact's overlap are lost to round-off (a 0.1 m/s impact at |x| = 1 m
-    never happens in float32 at dt = 1e-7 s, shared/NOTES.md). ``init`` refuses
-    spacing(max |x|) > :data:`MAX_RESOLUTION_RATIO` R_min, i.e. in float32 a
-    scene larger than about 80 R_min from the origin; float64 allows 4.5e10 R_min.
+    never happens in float32 at dt = 1e-7 s, shared/NOTES.md). Plain coordinates
+    are refused where spacing(max |x|) > :data:`MAX_RESOLUTION_RATIO` R_min, i.e. in
+    float32 a scene larger than about 80 R_min from the origin (float64 allows
+    4.5e10 R_min); compensated ones (:mod:`jaxdem.compensated`, which ``init``
+    switches on beyond that in free space) where it exceeds
+    :data:`COMPENSATED_RESOLUTION_RATIO` R_min, about 8,000 R_min in float32.
     """
     dtype = state.position.dtype
-    extent = float(jnp.max(jnp.abs(state.position)))
-    if state.walls is not None and state.walls.count:
-        extent = max(extent, float(jnp.max(jnp.abs(state.walls.point))))
-    spacing = float(np.spacing(np.asarray(extent, dtype)))
-    r_min = float(jnp.min(state.radius))
-    if spacing > MAX_RESOLUTION_RATIO * r_min:
+    extent, spacing, r_min = _resolution(state)
+    ratio = MAX_RESOLUTION_RATIO if state.position_residual is None else COMPENSATED_RESOLUTION_RATIO
+    if spacing > ratio * r_min:
+        if state.position_residual is not None:
+            how = "compensated positions (jaxdem.compensated) reach that far"
+        elif state.cell is not None or state.clumps is not None:
+            how = "compensated positions, which reach farther, are not available with a periodic cell or clumps"
+        else:
+            how = "these coordinates are not compensated (jaxdem.compensated)"
         raise ValueError(
             f"State.position: {np.dtype(dtype).name} coordinates reach |x| = {extent:.3g} m, where their spacing "
-            f"({spacing:.3g} m) exceeds {MAX_RESOLUTION_RATIO:g} of the smallest radius ({r_min:.3g} m): overlaps and "
-            f"small steps would be lost to round-off. Use float64 (jax_enable_x64) or move the scene's origin into it "
-            f"(|x| <= {MAX_RESOLUTION_RATIO * r_min / np.finfo(dtype).eps:.3g} m)"
+            f"({spacing:.3g} m) exceeds {ratio:g} of the smallest radius ({r_min:.3g} m): overlaps and small steps "
+            f"would be lost to round-off ({how}). Use float64 (jax_enable_x64) or move the scene's origin into it "
+            f"(|x| <= {ratio * r_min / np.finfo(dtype).eps:.3g} m)"
         )
 
 

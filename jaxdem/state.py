@@ -20,6 +20,7 @@ import jax.numpy as jnp
 import numpy as np
 from jax import Array
 
+from . import compensated
 from ._pytree import pytree_dataclass
 from ._validate import require, require_finite
 from .cell import Cell
@@ -58,12 +59,15 @@ class Planes:
       normal: (W, dim) unit normal pointing into the region the particles occupy.
       velocity: (W, dim) prescribed translational velocity [m/s].
       material: (W,) material index (``young=inf`` in the table makes it rigid).
+      point_residual: (W, dim) what the rounding of ``point`` left out, or
+        ``None`` (the default; :mod:`jaxdem.compensated`).
     """
 
     point: Array
     normal: Array
     velocity: Array
     material: Array
+    point_residual: Array | None = None
 
     @classmethod
     def create(cls, point, normal, velocity=None, material=0) -> "Planes":
@@ -130,6 +134,10 @@ class State:
         dynamics; it is recorded to show particle rotations (O'Sullivan ch. 8).
       clumps: rigid :class:`~jaxdem.clump.Clumps` made of some of the
         particles (:func:`jaxdem.clump.attach`), or ``None`` (nothing traced).
+      position_residual: (N, dim) what the rounding of ``position`` left out,
+        so that a centre is ``position + position_residual`` (float32 scenes far
+        from the origin, :mod:`jaxdem.compensated`), or ``None`` (the default:
+        nothing traced).
     """
 
     position: Array
@@ -146,6 +154,7 @@ class State:
     cell: Cell | None = None
     orientation: Array | None = None
     clumps: Any = None  # jaxdem.clump.Clumps
+    position_residual: Array | None = None
 
     @property
     def dim(self) -> int:
@@ -175,6 +184,7 @@ class State:
         ``orientation=True`` tracks each particle's accumulated rotation
         (starting from zero / the identity quaternion); see :attr:`orientation`.
         """
+        given = position
         position = jnp.asarray(position, dtype=float)
         if position.ndim != 2 or position.shape[1] not in (2, 3):
             raise ValueError(f"position must have shape (N, 2) or (N, 3); got {position.shape}")
@@ -209,12 +219,23 @@ class State:
         state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls,
                     cell, rotated)
         state.validate()
+        if cell is None and np.asarray(given).dtype.itemsize > position.dtype.itemsize:
+            extent = float(jnp.max(jnp.abs(position)))
+            if walls is not None:
+                extent = max(extent, float(jnp.max(jnp.abs(walls.point))))
+            if compensated.needed(extent, position.dtype, float(jnp.min(radius))):  # keep what float32 cut off
+                state = compensated.enable(state, position=given)
         return state
 
     def validate(self) -> None:
         """Raise if any particle array holds NaN/inf or a non-physical value."""
         for name in ("position", "velocity", "angular_velocity"):
             require_finite(f"State.{name}", getattr(self, name))
+        if self.position_residual is not None:
+            if tuple(self.position_residual.shape) != tuple(self.position.shape):
+                raise ValueError(f"State.position_residual must have the shape of State.position {tuple(self.position.shape)}; "
+                                 f"got {tuple(self.position_residual.shape)}")
+            require_finite("State.position_residual", self.position_residual)
         if self.orientation is not None:
             want = (self.count, 1 if self.dim == 2 else 4)
             if tuple(self.orientation.shape) != want:

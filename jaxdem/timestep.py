@@ -21,7 +21,9 @@ mass or inertia it moves):
   spheres (m*/3 for disks; a wall: drop the j terms), its dashpot at
   zeta sqrt(m*/m_t);
 * a rolling spring (:class:`RollingSpring`, :class:`Jiang`): k_r on
-  I* = I_i I_j / (I_i + I_j), with its damping ratio;
+  I* = I_i I_j / (I_i + I_j); its dashpot, sized on the rolling inertia I_r
+  (each body about the contact point), damps this mode at zeta_r sqrt(I_r / I*),
+  up to 1.87 zeta_r for solid spheres (the largest zeta_r of the scene is taken);
 * bonds (given the :class:`~jaxdem.bonds.BondState`): axial k_n A in parallel
   with the contact law's normal stiffness on m*, shear k_s A on m_t, bending
   k_n I_b and twisting k_s J on I* (parallel bonds; contact bonds: k_n, k_s), per bond.
@@ -81,10 +83,12 @@ def hertz_max_force(mass, radius, young, speed):
 
 
 def _worst_pairs(system, state):
-    """Effective (m*, R*, E*, e, I*, m_t) of the stiffest/lightest contact kinds in the scene.
+    """Effective (m*, R*, E*, e, I*, m_t, q) of the stiffest/lightest contact kinds in the scene.
 
     I* is the effective inertia of the two spins, m_t the mass a sticking tangential
-    spring moves (both centres and both spins; a wall is rigid and fixed).
+    spring moves (both centres and both spins; a wall is rigid and fixed), q the
+    largest 1 + m R^2 / I of the two bodies (7/2 for solid spheres), which bounds the
+    rolling dashpot's inertia over I*: I_r / I* <= q (:mod:`jaxdem.contact.rolling`).
     """
     mats = system.materials
     m = np.asarray(state.mass)
@@ -96,22 +100,22 @@ def _worst_pairs(system, state):
 
     def lightest(a):
         sel = mat == a
-        return m[sel].min(), r[sel].min(), inertia[sel].min(), (r[sel] ** 2 / inertia[sel]).max()
+        return m[sel].min(), r[sel].min(), inertia[sel].min(), (r[sel] ** 2 / inertia[sel]).max(), (1.0 + m[sel] * r[sel] ** 2 / inertia[sel]).max()
 
     for a in used:
         for b in used:
             if len(m) < 2:
                 break  # a single particle has no particle-particle contacts
             pm = mats.pair(a, b)
-            (m_a, r_a, i_a, s_a), (m_b, r_b, i_b, s_b) = lightest(a), lightest(b)
+            (m_a, r_a, i_a, s_a, q_a), (m_b, r_b, i_b, s_b, q_b) = lightest(a), lightest(b)
             kinds.append((m_a * m_b / (m_a + m_b), r_a * r_b / (r_a + r_b), float(pm.young), float(pm.restitution),
-                          i_a * i_b / (i_a + i_b), 1.0 / (1.0 / m_a + 1.0 / m_b + s_a + s_b)))
+                          i_a * i_b / (i_a + i_b), 1.0 / (1.0 / m_a + 1.0 / m_b + s_a + s_b), max(q_a, q_b)))
     if state.walls is not None:
         for w in np.unique(np.asarray(state.walls.material)):
             for a in used:
                 pm = mats.pair(a, w)
-                m_a, r_a, i_a, s_a = lightest(a)
-                kinds.append((m_a, r_a, float(pm.young), float(pm.restitution), i_a, 1.0 / (1.0 / m_a + s_a)))
+                m_a, r_a, i_a, s_a, q_a = lightest(a)
+                kinds.append((m_a, r_a, float(pm.young), float(pm.restitution), i_a, 1.0 / (1.0 / m_a + s_a), q_a))
     return kinds
 
 
@@ -127,9 +131,9 @@ def _rolling_stiffness_ratio(rolling):
     """beta in k_r = beta k_n R*^2 of a rolling spring (None: no rolling spring), and its damping ratio."""
     if isinstance(rolling, RollingSpring):
         beta = 2.25 * np.asarray(rolling.friction) ** 2 if rolling.stiffness_ratio is None else np.asarray(rolling.stiffness_ratio)
-        return float(np.max(beta)), float(np.min(np.asarray(rolling.damping)))
+        return float(np.max(beta)), float(np.max(np.asarray(rolling.damping)))
     if isinstance(rolling, Jiang):
-        return float(np.max(np.asarray(rolling.shape_factor) ** 2 / 3.0)), float(np.min(np.asarray(rolling.damping)))
+        return float(np.max(np.asarray(rolling.shape_factor) ** 2 / 3.0)), float(np.max(np.asarray(rolling.damping)))
     return None, 0.0
 
 
@@ -151,7 +155,7 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
     beta, zeta_r = _rolling_stiffness_ratio(model.rolling)
     linear_tangential = isinstance(model.tangential, LinearCoulomb) and isinstance(model.normal, LinearSpringDashpot)
     k_contact = 0.0
-    for m_eff, r_eff, young, e, i_eff, m_t in _worst_pairs(system, state):
+    for m_eff, r_eff, young, e, i_eff, m_t, q in _worst_pairs(system, state):
         k = _normal_stiffness(model.normal, young, r_eff)
         k_contact = max(k_contact, k)
         zeta = float(restitution_damping_ratio(e))
@@ -163,8 +167,10 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
             limits.append((float(critical_step(m_t, k_t, zeta_t)),
                            "LinearCoulomb: 2 sqrt(m_t/k_t)(sqrt(1+zeta_t^2)-zeta_t), m_t = 1/(1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j)"))
         if beta is not None:
-            limits.append((float(critical_step(i_eff, beta * k * r_eff**2, zeta_r)),
-                           f"{type(model.rolling).__name__}: 2 sqrt(I*/k_r), k_r = beta k_n R*^2"))
+            # the dashpot 2 zeta_r sqrt(k_r I_r) damps the spin mode of inertia I* at zeta_r sqrt(I_r / I*) <= zeta_r sqrt(q)
+            limits.append((float(critical_step(i_eff, beta * k * r_eff**2, zeta_r * np.sqrt(q))),
+                           f"{type(model.rolling).__name__}: 2 sqrt(I*/k_r)(sqrt(1+zeta^2)-zeta), k_r = beta k_n R*^2, "
+                           "zeta = zeta_r sqrt(I_r/I*)"))
     if bonds is not None and system.bonds is not None and bonds.count:
         limits.append((_bond_step(system.bonds, bonds, state, k_contact),
                        f"{type(system.bonds).__name__}: the stiffest bond spring (axial, shear, bending, twisting) on its mass or inertia"))

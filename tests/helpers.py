@@ -71,12 +71,12 @@ def random_cluster(n, dim, key=0, polydispersity=1.0, packing=0.5, radius=1e-3, 
     return x, r * inflate, side
 
 
-def spinning_cluster(model, dim=3, n=60, key=3, steps=100):
+def spinning_cluster(model, dim=3, n=60, key=3, steps=100, polydispersity=1.0):
     """A random cluster of spinning particles (brute-force list) run ``steps`` steps with ``model``.
 
     Returns the system, the initial SimState and the SimState after the run.
     """
-    x, r, _ = random_cluster(n, dim, key=key, packing=0.5 if dim == 2 else 0.35, inflate=1.1)
+    x, r, _ = random_cluster(n, dim, key=key, polydispersity=polydispersity, packing=0.5 if dim == 2 else 0.35, inflate=1.1)
     mats = jd.Materials.create(5e6, 0.3, 2500.0, friction=0.5, restitution=0.5)
     rng = np.random.default_rng(key)
     state = jd.State.create(x, r, mats, velocity=rng.normal(0, 0.05, x.shape), angular_velocity=rng.normal(0, 20.0, (n, 1 if dim == 2 else 3)))

@@ -83,12 +83,17 @@ def test_radii_from_10_um_to_1_m_in_float32(radius):
     np.testing.assert_allclose(f64["e"], 0.5, rtol=2e-3)
 
 
-def test_float32_far_from_the_origin_is_refused_and_near_it_accurate():
+def test_float32_near_the_origin_far_from_it_and_beyond():
+    """Plain float32 near the origin; compensated positions (jaxdem.compensated, switched on by init) 1,000 R
+    from it; refused beyond their reach; float64 resolves 1 m to 2e-16 m."""
     near = measure(*impact(offset=0.05, dtype=jnp.float32)[:2])  # |x| = 50 R: spacing 3.7e-9 m = 3.7e-6 R
     np.testing.assert_allclose(near["e"], 0.5, rtol=2e-3)
-    with pytest.raises(ValueError, match=r"float32 coordinates reach \|x\| = 1 m.*Use float64"):
-        impact(offset=1.0, dtype=jnp.float32)
-    far64 = measure(*impact(offset=1.0)[:2])  # float64 resolves 1 m to 2e-16 m
+    system, far, _ = impact(offset=1.0, dtype=jnp.float32)
+    assert far.state.position_residual is not None
+    np.testing.assert_allclose(measure(system, far)["e"], 0.5, rtol=2e-3)
+    with pytest.raises(ValueError, match=r"float32 coordinates reach \|x\| = 100 m.*Use float64"):
+        impact(offset=100.0, dtype=jnp.float32)
+    far64 = measure(*impact(offset=1.0)[:2])
     np.testing.assert_allclose(far64["e"], 0.5, rtol=2e-3)
 
 

@@ -211,3 +211,21 @@ def test_rebuild_test_holds_for_the_closest_unlisted_pair(translation):
     carried = lambda t: jnp.asarray(x3 + np.array([[t, 0, 0], [t, 0, 0], [0, 0, 0]]) * skin)
     assert not bool(nl.needs_rebuild(nb3, carried(0.99)))  # the centre of the box halves the spread
     assert bool(nl.needs_rebuild(nb3, carried(1.01)))  # the pair (0, 2) may have closed by more than the skin
+
+
+@pytest.mark.parametrize("box", ["none", "lower-upper"])
+def test_the_grid_follows_a_scene_far_from_the_origin(box):
+    """The cell grid starts at the particles' (or the given box's) lower corner, not at min(x, 0): a lattice
+    2 m from the origin gets the grid and cell capacity it gets at the origin (before: every particle in the
+    grid's last cells, a capacity of 2,160 for these 1,728 spheres)."""
+    r = 1e-3
+    sites = np.stack(np.meshgrid(*[np.arange(12)] * 3, indexing="ij"), -1).reshape(-1, 3)
+    lists = []
+    for offset in (0.0, 2.0):
+        x = (sites + 0.5) * 2.1 * r + offset  # nearest neighbours inside the reach 2.2 r, the next ones outside
+        kw = {} if box == "none" else dict(box=np.stack([np.full(3, offset), np.full(3, offset + 12 * 2.1 * r)]))
+        lists.append(jd.NeighbourSearch.for_particles(x, np.full(len(x), r), **kw).allocate(jnp.asarray(x)))
+    near, far = lists
+    assert far.grid == near.grid and far.cell_capacity == near.cell_capacity < 20
+    np.testing.assert_allclose(np.asarray(far.origin) - 2.0, np.asarray(near.origin), atol=1e-12)
+    np.testing.assert_array_equal(np.sort(np.asarray(far.idx), axis=1), np.sort(np.asarray(near.idx), axis=1))

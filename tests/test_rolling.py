@@ -169,11 +169,13 @@ def test_twisting_spring_holds_and_limits():
     assert np.abs(tz).max() == pytest.approx(0.05 * R * MASS * G, rel=1e-3)
 
 
-@pytest.mark.parametrize("dim", [2, 3])
-def test_rolling_torques_conserve_angular_momentum(dim):
-    """Rolling torques are pure couples: pair by pair opposite, total angular momentum conserved."""
-    law = RollingSpring(0.2, twisting_friction=0.1) if dim == 3 else RollingSpring(0.2)
-    system, sim0, sim = spinning_cluster(jd.ContactModel(jd.Hertz(), jd.Mindlin(), law), dim, steps=200)
+@pytest.mark.parametrize("dim, damping, polydispersity", [(2, 0.0, 1.0), (3, 0.0, 1.0), (2, 0.3, 1.5), (3, 0.3, 1.5)])
+def test_rolling_torques_conserve_angular_momentum(dim, damping, polydispersity):
+    """Rolling torques are pure couples: pair by pair opposite, total angular momentum conserved -- the rolling
+    dashpot too, between unequal spheres (its inertia I_r is the pair's, not each row's 7/5 m* a_i^2, which
+    broke the balance by 2.6 % of a pair's torque at polydispersity 1.5)."""
+    law = RollingSpring(0.2, damping=damping, twisting_friction=0.1) if dim == 3 else RollingSpring(0.2, damping=damping)
+    system, sim0, sim = spinning_cluster(jd.ContactModel(jd.Hertz(), jd.Mindlin(), law), dim, steps=200, polydispersity=polydispersity)
 
     def momentum(s):
         p, v = np.asarray(s.position), np.asarray(s.velocity)
@@ -181,7 +183,7 @@ def test_rolling_torques_conserve_angular_momentum(dim):
         orbital = np.cross(p, m * v) if dim == 3 else (p[:, 0] * m[:, 0] * v[:, 1] - p[:, 1] * m[:, 0] * v[:, 0])[:, None]
         return (orbital + np.asarray(s.inertia)[:, None] * np.asarray(s.angular_velocity)).sum(0)
 
-    pc = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, 0.0)
+    pc = forces.particle_contacts(system, sim.state, sim.neighbours.idx, sim.history, system.dt)
     assert_pairs_opposite(pc.rolling_torque, sim.neighbours.idx)
     scale = np.abs(np.asarray(sim.state.inertia)[:, None] * np.asarray(sim.state.angular_velocity)).sum()
     np.testing.assert_allclose(momentum(sim.state), momentum(sim0.state), atol=1e-10 * scale)

@@ -135,6 +135,21 @@ def test_the_stable_limit_includes_the_tangential_and_rolling_springs(spring):
         jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
 
 
+@pytest.mark.parametrize("damping", [0.3, 0.5])
+def test_the_rolling_limit_counts_its_dashpot_on_the_spin_mode(damping):
+    """The rolling dashpot 2 zeta_r sqrt(k_r I_r) is sized on the rolling inertia I_r = I + m R^2 = 3.5 I, so it
+    damps the spin mode (inertia I) at zeta_r sqrt(3.5): the limit is 2 sqrt(I/k_r)(sqrt(1+zeta^2)-zeta) with that
+    zeta (taken with zeta_r alone it was 1.27-1.43x too large, and a sphere went unstable below it)."""
+    k = 1e3
+    law = jd.RollingSpring(friction=jnp.asarray(10.0), stiffness_ratio=jnp.asarray(4.0), damping=jnp.asarray(damping))
+    system, state, m = _resting_sphere(jd.ContactModel(jd.LinearSpringDashpot(stiffness=jnp.asarray(k)), None, law), k, spin=0.1)
+    inertia, zeta = float(state.inertia[0]), damping * np.sqrt(3.5)
+    limit = jd.stable_step(system, state)
+    np.testing.assert_allclose(limit, 2 * np.sqrt(inertia / (4.0 * k * 1e-3**2)) * (np.sqrt(1 + zeta**2) - zeta), rtol=1e-12)
+    assert _spin_growth(system, state, 0.95 * limit, 0.1) < 1.5
+    assert _spin_growth(system, state, 1.15 * limit, 0.1) > 5
+
+
 def test_the_stable_limit_includes_the_bond_springs():
     """Two bonded spheres: the bond's axial spring, in parallel with the contact spring, on m*; its shear
     spring (moving both centres and both spins) on m_t = m* / 3.5."""

@@ -22,8 +22,9 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
-from .fit import CalibrationResult, _finish
-from .loss import Curve, ParameterSpace, objective
+from .._validate import count as _count, real as _real
+from .fit import CalibrationResult, _check_inputs, _check_prediction, _finish, _theta
+from .loss import Curve, ParameterSpace, curve_loss, objective
 
 
 def cma_es(
@@ -43,9 +44,15 @@ def cma_es(
     """
     import cma
 
-    if sigma0 <= 0:
-        raise ValueError(f"sigma0 must be > 0; got {sigma0}")
-    residual_fn, loss_fn = objective(model, space, tuple(curves))
+    s0 = _real("sigma0", sigma0)
+    if not (np.isfinite(s0) and s0 > 0):
+        raise ValueError(f"sigma0 must be finite and > 0; got {sigma0!r}")
+    max_evaluations = _count("max_evaluations", max_evaluations)
+    t = _real("tolerance", tolerance)
+    if not (np.isfinite(t) and t >= 0):
+        raise ValueError(f"tolerance must be finite and >= 0; got {tolerance!r}")
+    curves = _check_inputs(space, curves)
+    residual_fn, loss_fn = objective(model, space, curves)
     batch_loss = jax.jit(jax.vmap(loss_fn))
     counts = {"forward": 0, "gradient": 0, "jacobian": 0}
     t0 = time.perf_counter()
@@ -54,7 +61,10 @@ def cma_es(
     if population:
         options["popsize"] = int(population)
     es = cma.CMAEvolutionStrategy(u0, sigma0, options)
-    best_u, best = u0, float(loss_fn(jnp.asarray(u0)))
+    # the start's forward run also checks the model's output (as calibrate does)
+    first = jax.jit(model)(space.to_physical(jnp.asarray(u0)))
+    _check_prediction(curves, first, _theta(space, u0))
+    best_u, best = u0, float(curve_loss(curves, first))
     counts["forward"] += 1
     history, costs = [[best, *u0]], [[1, 0, 0]]
     while not es.stop() and counts["forward"] < max_evaluations and best > tolerance:

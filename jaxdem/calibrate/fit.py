@@ -31,9 +31,16 @@ by the transform's Jacobian D = d theta/du: cov(theta) = D cov(u) D. It is
 exact for a linear model with Gaussian noise (tested) and a local estimate
 otherwise.
 
-Every model evaluation is counted in :attr:`CalibrationResult.evaluations`
+Every model evaluation of the fit is counted in :attr:`CalibrationResult.evaluations`
 (``forward``, ``gradient``, ``jacobian``), so costs can be compared with
 black-box methods honestly (a gradient costs several forward runs: measure it).
+Outside the count: one forward run at the initial parameters before the fit,
+which checks the model's output (every curve returned, x non-decreasing as
+``jnp.interp`` needs, no NaN or inf), and one at the optimum for
+:attr:`CalibrationResult.prediction` (the same compiled program).
+A model that returns non-finite values at the start, or a non-finite gradient
+or Jacobian at an accepted iterate, stops the fit with an error naming the
+parameters (a non-finite Levenberg-Marquardt *trial* is a rejected step).
 """
 
 from __future__ import annotations
@@ -47,7 +54,64 @@ import jax.numpy as jnp
 import numpy as np
 import optax
 
+from .._validate import count as _count, real as _real
 from .loss import Curve, ParameterSpace, objective, predict_at
+
+
+def _theta(space: ParameterSpace, u) -> dict:
+    return {k: float(v) for k, v in space.to_physical(jnp.asarray(u)).items()}
+
+
+def _check_inputs(space, curves) -> tuple:
+    """The curves as a tuple, refusing an empty list or something that is not a Curve (and a space that is not one)."""
+    if not isinstance(space, ParameterSpace):
+        raise TypeError(f"space must be a ParameterSpace; got {type(space).__name__}")
+    curves = tuple(curves)
+    if not curves:
+        raise ValueError("curves must hold at least one Curve; got none")
+    for k, c in enumerate(curves):
+        if not isinstance(c, Curve):
+            raise TypeError(f"curves[{k}] must be a Curve; got {type(c).__name__}")
+    return curves
+
+
+def _check_prediction(curves, prediction, theta: dict) -> None:
+    """Refuse a model output the curve loss would use silently wrongly (module doc): a missing curve, a pair
+    of mismatched or non-1D arrays, NaN or inf, or a decreasing x (``jnp.interp`` assumes it increases)."""
+    if not isinstance(prediction, Mapping):
+        raise TypeError(f"the model must return {{curve name: (x, y)}}; got {type(prediction).__name__}")
+    for c in curves:
+        if c.name not in prediction:
+            raise KeyError(f"the model returned no curve {c.name!r}; it returned {sorted(prediction)}")
+        try:
+            xm, ym = prediction[c.name]
+        except (TypeError, ValueError):
+            raise ValueError(f"the model's curve {c.name!r} must be a pair (x, y); got {type(prediction[c.name]).__name__}") from None
+        xm, ym = np.asarray(xm, dtype=float), np.asarray(ym, dtype=float)
+        if xm.ndim != 1 or xm.shape != ym.shape or xm.size == 0:
+            raise ValueError(f"the model's curve {c.name!r}: x and y must be 1D of equal, non-zero length; got {xm.shape} and {ym.shape}")
+        for axis, a in (("x", xm), ("y", ym)):
+            if not np.all(np.isfinite(a)):
+                k = int(np.argmin(np.isfinite(a)))
+                raise ValueError(f"the model returned non-finite values: curve {c.name!r}, {axis}[{k}] = {float(a[k])!r}, at the parameters "
+                                 f"{theta}")
+        down = np.nonzero(np.diff(xm) < 0)[0]
+        if down.size:
+            k = int(down[0])
+            raise ValueError(f"the model's curve {c.name!r}: x must be non-decreasing (the loss interpolates with jnp.interp); "
+                             f"x[{k}] = {float(xm[k])!r} > x[{k + 1}] = {float(xm[k + 1])!r} at the parameters {theta}: reverse x and y "
+                             f"(or sort them) in the model")
+
+
+def _finite_or_raise(what: str, value, space, u, when: str = "") -> None:
+    """Stop with the parameters named where the fit would otherwise go on with NaN (and end in a failed SVD)."""
+    if not bool(np.all(np.isfinite(np.asarray(value)))):
+        hint = ("; a derivative through a long chaotic rollout overflows: try windowed backpropagation"
+                if what in ("gradient", "Jacobian") else "")
+        raise ValueError(f"the model returned non-finite values: its {what} is NaN or inf at the parameters "
+                         f"{_theta(space, u)}{when}{hint}")
+
+
 
 
 @dataclasses.dataclass
@@ -146,6 +210,8 @@ def _finish(space, residual_fn, u, history, counts, t0, curves, model, jacobian=
         jacobian_fn = jacobian_fn or jax.jit(jacobian_and_residual(residual_fn))
         jacobian, residual = jacobian_fn(jnp.asarray(u))
         counts["jacobian"] += 1
+    _finite_or_raise("residual", residual, space, u, " (the optimum)")
+    _finite_or_raise("Jacobian", jacobian, space, u, " (the optimum: the covariance needs it)")
     r = residual
     cov = gauss_newton_covariance(jacobian, r, space.transform_jacobian(u))
     theta = {k: float(v) for k, v in space.to_physical(jnp.asarray(u)).items()}
@@ -187,16 +253,17 @@ def calibrate(
     """Fit ``space``'s parameters so that ``model(theta)`` matches ``curves``.
 
     Args:
-      model: pure ``{name: value} -> {curve name: (x_model, y_model)}`` (x_model increasing);
-        it is ``jit``-ed with its gradient or Jacobian.
+      model: pure ``{name: value} -> {curve name: (x_model, y_model)}`` (x_model non-decreasing: checked on
+        its output at the initial parameters); it is ``jit``-ed with its gradient or Jacobian.
       space: the parameters (initial values, bounds, log scale).
-      curves: measured :class:`~jaxdem.calibrate.loss.Curve` s.
+      curves: measured :class:`~jaxdem.calibrate.loss.Curve` s (at least one).
       method: ``"optax"`` or ``"gauss-newton"`` (Levenberg-Marquardt), see the module doc.
       optimizer: the optax transformation (default ``optax.adam(0.05)``); optax only.
-      iterations: the most iterations (gradients or Jacobians).
-      tolerance: stop once the loss is below it.
-      damping: initial Levenberg-Marquardt lambda.
-      max_step: largest change of any unconstrained parameter in one Levenberg-Marquardt step.
+      iterations: the most iterations (gradients or Jacobians), a positive integer.
+      tolerance: stop once the loss is below it (finite, >= 0).
+      damping: initial Levenberg-Marquardt lambda (finite, > 0).
+      max_step: largest change of any unconstrained parameter in one Levenberg-Marquardt step (> 0; inf: no
+        trust box).
       progress: a tqdm bar with the current loss.
       callback: ``callback(iteration, theta, loss)`` after each iteration.
       jacobian_at_trial: Levenberg-Marquardt only: after an accepted step, evaluate the next trial point
@@ -213,15 +280,25 @@ def calibrate(
     """
     if method not in ("optax", "gauss-newton"):
         raise ValueError(f"method must be 'optax' or 'gauss-newton'; got {method!r}")
-    if iterations < 1:
-        raise ValueError(f"iterations must be >= 1; got {iterations}")
+    iterations = _count("iterations", iterations)
+    tol = _real("tolerance", tolerance)
+    if not (np.isfinite(tol) and tol >= 0):
+        raise ValueError(f"tolerance must be finite and >= 0; got {tolerance!r}")
+    if method == "gauss-newton":  # Levenberg-Marquardt's own options
+        lam0 = _real("damping", damping)
+        if not (np.isfinite(lam0) and lam0 > 0):  # lambda = 0 never grows: a rejected step would be retried for ever
+            raise ValueError(f"damping must be finite and > 0 (the initial Levenberg-Marquardt lambda); got {damping!r}")
+        step_cap = _real("max_step", max_step)
+        if not step_cap > 0:  # 0 or NaN: every trial is the start, and the fit returns it unchanged
+            raise ValueError(f"max_step must be > 0 (inf: no trust box); got {max_step!r}")
     if jacobian_update not in ("exact", "broyden"):
         raise ValueError(f"jacobian_update must be 'exact' or 'broyden'; got {jacobian_update!r}")
-    curves = tuple(curves)
+    curves = _check_inputs(space, curves)
     residual_fn, loss_fn = objective(model, space, curves)
     counts = {"forward": 0, "gradient": 0, "jacobian": 0}
     t0 = time.perf_counter()
     u = jnp.asarray(space.initial())
+    _check_prediction(curves, jax.jit(model)(space.to_physical(u)), _theta(space, u))  # uncounted (module doc)
     bar = None
     if progress:
         from tqdm.auto import tqdm
@@ -243,6 +320,8 @@ def calibrate(
         for k in range(iterations):
             loss, g = value_and_grad(u)
             counts["gradient"] += 1
+            _finite_or_raise("loss", loss, space, u, f" (iteration {k})")
+            _finite_or_raise("gradient", g, space, u, f" (iteration {k})")
             history.append([float(loss), *np.asarray(u)])
             costs.append([counts["forward"], counts["gradient"], counts["jacobian"]])
             if float(loss) <= tolerance:
@@ -261,6 +340,8 @@ def calibrate(
         res_fn = jax.jit(residual_fn)
         jac, r = jac_and_res(u)
         counts["jacobian"] += 1
+        _finite_or_raise("residual", r, space, u, " (the start)")
+        _finite_or_raise("Jacobian", jac, space, u, " (the start)")
         history = [[float(r @ r), *np.asarray(u)]]
         costs = [[counts["forward"], 0, counts["jacobian"]]]
         lam = damping
@@ -295,9 +376,11 @@ def calibrate(
                 else:
                     jac = jac_and_res(u)[0]
                     counts["jacobian"] += 1
+                _finite_or_raise("Jacobian", jac, space, u, f" (iteration {k})")
             elif broyden and not exact:  # the step may have failed on a stale secant J: refresh it, keep lambda
                 jac = jac_and_res(u)[0]
                 counts["jacobian"] += 1
+                _finite_or_raise("Jacobian", jac, space, u, f" (iteration {k})")
                 exact = True
             else:
                 lam *= 4.0

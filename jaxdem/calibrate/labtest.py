@@ -19,6 +19,7 @@ from collections.abc import Sequence
 
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ..lab.control import LabState, Stage, lab_step
 from ..lab.runner import _observe
@@ -75,9 +76,24 @@ def drained_triaxial_curves(system, lab: LabState, pressure, axial_rate, n_conso
     so a stiffer E starts the shearing from smaller overlaps, as in a
     laboratory specimen consolidated before shearing.
 
+    ``pressure`` and ``axial_rate`` (a magnitude: the shearing is a compression) and ``max_rate`` must be
+    finite and > 0 (checked when they are concrete).
+
     Returns the shearing stage's :func:`curves` (strains from its start), each (n_shear // record_every,).
     """
+    from .._validate import require
     from ..lab.control import start
+
+    positive = lambda v: np.isfinite(v) & (v > 0)
+    require("pressure", pressure, positive, "finite and > 0 Pa")
+    require("axial_rate", axial_rate, positive, "finite and > 0 1/s (a magnitude: compression positive)")
+    if max_rate is not None:
+        require("max_rate", max_rate, positive, "finite and > 0 1/s")
+    if isinstance(record_every, bool) or int(record_every) != record_every or record_every < 1:
+        raise ValueError(f"record_every must be a positive integer; got {record_every!r}")
+    for name, n in (("n_consolidate", n_consolidate), ("n_shear", n_shear)):
+        if isinstance(n, bool) or int(n) != n or n < 1 or n % record_every:
+            raise ValueError(f"{name} must be a positive multiple of record_every ({record_every}); got {n!r}")
 
     dim = lab.sim.state.dim
     mask = (True,) * dim

@@ -32,6 +32,10 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._validate import real as _real
+
+
+
 
 @dataclasses.dataclass(frozen=True)
 class Parameter:
@@ -39,8 +43,9 @@ class Parameter:
 
     Attributes:
       name: the key under which the model receives it.
-      initial: starting value theta_0 (inside the bounds).
-      lower, upper: optional bounds (both or neither).
+      initial: starting value theta_0 (a finite real number, inside the bounds).
+      lower, upper: optional bounds (both or neither; finite: a half-infinite range is ``log=True``
+        without bounds, or a finite upper bound far away).
       log: optimise ln theta (theta > 0): steps are relative, which suits E and other scales.
     """
 
@@ -51,6 +56,14 @@ class Parameter:
     log: bool = False
 
     def __post_init__(self):
+        object.__setattr__(self, "initial", _real(f"Parameter {self.name!r}: initial", self.initial))
+        for bound in ("lower", "upper"):
+            value = getattr(self, bound)
+            if value is not None:
+                v = _real(f"Parameter {self.name!r}: {bound}", value)
+                if not np.isfinite(v):  # the sigmoid map a + (b - a) s(u) is inf - inf = NaN for an infinite bound
+                    raise ValueError(f"Parameter {self.name!r}: {bound} must be finite (or both bounds None); got {value!r}")
+                object.__setattr__(self, bound, v)
         if (self.lower is None) != (self.upper is None):
             raise ValueError(f"Parameter {self.name!r}: give both lower and upper bounds or neither")
         if self.lower is not None and not self.lower < self.upper:
@@ -125,8 +138,8 @@ class Curve:
     Attributes:
       name: key of the model's output curve.
       x, y: (n,) measured points (any order of x).
-      weight: w_c in the loss.
-      scale: s_c; default the RMS of y.
+      weight: w_c in the loss (finite, > 0).
+      scale: s_c (finite, > 0); default the RMS of y.
     """
 
     name: str
@@ -141,13 +154,20 @@ class Curve:
             raise ValueError(f"Curve {self.name!r}: x and y must be 1D of equal, non-zero length; got {x.shape} and {y.shape}")
         if not (np.all(np.isfinite(x)) and np.all(np.isfinite(y))):
             raise ValueError(f"Curve {self.name!r}: x and y must be finite")
-        if not self.weight > 0:
-            raise ValueError(f"Curve {self.name!r}: weight must be > 0; got {self.weight}")
+        w = _real(f"Curve {self.name!r}: weight", self.weight)
+        if not (np.isfinite(w) and w > 0):
+            raise ValueError(f"Curve {self.name!r}: weight must be finite and > 0; got {self.weight!r}")
+        object.__setattr__(self, "weight", w)
         object.__setattr__(self, "x", x)
         object.__setattr__(self, "y", y)
-        s = float(np.sqrt(np.mean(y**2))) if self.scale is None else float(self.scale)
-        if not s > 0:
-            raise ValueError(f"Curve {self.name!r}: scale must be > 0 (the RMS of y is 0: give scale=)")
+        if self.scale is None:
+            s = float(np.sqrt(np.mean(y**2)))
+            if not (np.isfinite(s) and s > 0):
+                raise ValueError(f"Curve {self.name!r}: scale must be > 0 (the RMS of y is {s!r}: give scale=)")
+        else:
+            s = _real(f"Curve {self.name!r}: scale", self.scale)
+            if not (np.isfinite(s) and s > 0):  # scale=inf would make every residual 0: a fit to nothing
+                raise ValueError(f"Curve {self.name!r}: scale must be finite and > 0; got {self.scale!r}")
         object.__setattr__(self, "scale", s)
 
 
@@ -158,6 +178,8 @@ def predict_at(curve: Curve, model_x, model_y):
 
 def residuals(curves: Sequence[Curve], prediction: Mapping) -> jnp.ndarray:
     """The residual vector r (sum r^2 = loss, module doc) from the model's ``{name: (x_m, y_m)}``."""
+    if not curves:
+        raise ValueError("curves must hold at least one Curve; got none")
     parts = []
     for c in curves:
         if c.name not in prediction:

@@ -16,10 +16,18 @@ Conventions (body i against body j):
   v.n = d(delta)/dt is the approach rate;
 * ``arm`` a_i, so that the torque on i of a contact force F is a_i n x F;
 * ``spin`` w_i - w_j, the relative angular velocity (``None`` when rotation is
-  not integrated); rolling and twisting laws read it (against a wall, w_i).
+  not integrated); rolling and twisting laws read it (against a wall, w_i);
+* ``rolling_inertia`` I_r, the inertia of the relative rolling mode, each body
+  turning about the contact point: 1/I_r = 1/(I_i + m_i a_i^2) + 1/(I_j + m_j a_j^2)
+  (Ai et al. 2011, eq. 13; a wall adds nothing), the same for both rows of a
+  pair; computed only when the bodies' inertias are passed (rolling laws).
 
-The contact point is the centre of the overlap lens,
-a_i = (d^2 + R_i^2 - R_j^2) / (2 d), which is R_i - delta/2 for equal spheres.
+The contact point is where the plane through the intersection of the two
+surfaces meets the line of centres, a_i = (d^2 + R_i^2 - R_j^2) / (2 d), which is
+the middle of the overlap, R_i - delta/2, for equal spheres (for unequal ones
+they differ by delta (R_i - R_j) / (2 d); LIGGGHTS uses R_i - delta/2). Against a
+wall the arm is the centre's distance to the plane, s = R_i - delta (LIGGGHTS:
+R_i - delta/2; a 0.06 % difference in the Kharaz rebound spin).
 """
 
 from __future__ import annotations
@@ -40,6 +48,7 @@ class Contact(NamedTuple):
     mass: Array  # () effective mass m*
     active: Array  # () bool: a real body pair that overlaps
     spin: Array | None = None  # (rot,) relative angular velocity w_i - w_j [rad/s] (None without rotation)
+    rolling_inertia: Array | None = None  # () I_r of the relative rolling mode [kg m^2] (rolling laws; None: not computed)
 
 
 #: overlaps below this fraction of R* are evaluated at the floor (see clamped_overlap)
@@ -107,13 +116,14 @@ def _safe_norm(v: Array, valid: Array) -> Array:
     return jnp.sqrt(jnp.where(valid, r2, 1.0))
 
 
-def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) -> Contact:
+def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True, inertia=None) -> Contact:
     """Contact between spheres (disks) i and j; ``valid`` masks padding slots.
 
     Args:
       dx: branch vector x_j - x_i (the minimum image in a periodic cell).
       dv: relative velocity of the centres v_i - v_j (in a deforming cell it
         includes the affine part -L dx, see :mod:`jaxdem.cell`).
+      inertia: (I_i, I_j), the moments of inertia, to compute ``rolling_inertia``; or ``None``.
     """
     valid = valid & (dot(dx, dx) > 0)
     dist = _safe_norm(dx, valid)
@@ -126,13 +136,23 @@ def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True) 
         arm_j = dist - arm_i
         v = v + spin_cross(wi, arm_i[..., None] * n) + spin_cross(wj, arm_j[..., None] * n)
         spin = wi - wj
+    rolling_inertia = None
+    if rotation and inertia is not None:
+        about_i, about_j = inertia[0] + mi * arm_i**2, inertia[1] + mj * arm_j**2  # each body about the contact point
+        rolling_inertia = about_i * about_j / (about_i + about_j)
     active = valid & (overlap > 0)
-    return Contact(n, jnp.where(valid, overlap, 0.0), v, arm_i, ri * rj / (ri + rj), mi * mj / (mi + mj), active, spin)
+    return Contact(n, jnp.where(valid, overlap, 0.0), v, arm_i, ri * rj / (ri + rj), mi * mj / (mi + mj), active, spin, rolling_inertia)
 
 
-def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation: bool = True) -> Contact:
-    """Contact between sphere i and an infinite plane (a rigid, non-rotating body)."""
-    s = dot(xi - point, wall_normal)
+def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation: bool = True, residual=None, inertia=None) -> Contact:
+    """Contact between sphere i and an infinite plane (a rigid, non-rotating body).
+
+    ``inertia``: I_i, to compute ``rolling_inertia`` = I_i + m_i s^2; or ``None``. ``residual``: with compensated positions (:mod:`jaxdem.compensated`), the
+    sphere's position residual minus the wall point's; the centre's distance to
+    the plane is then ((x_i - p) + residual) . n.
+    """
+    d = xi - point
+    s = dot(d if residual is None else d + residual, wall_normal)
     n = -jnp.broadcast_to(wall_normal, jnp.broadcast_shapes(xi.shape, wall_normal.shape))
     overlap = ri - s
     v = vi - wall_velocity
@@ -140,4 +160,5 @@ def sphere_plane(xi, vi, wi, ri, mi, point, wall_normal, wall_velocity, rotation
     if rotation:
         v = v + spin_cross(wi, s[..., None] * n)
         spin = wi
-    return Contact(n, overlap, v, s, ri, mi, overlap > 0, spin)
+    rolling_inertia = inertia + mi * s**2 if rotation and inertia is not None else None
+    return Contact(n, overlap, v, s, ri, mi, overlap > 0, spin, rolling_inertia)

@@ -19,11 +19,14 @@ Kinematics (both 2D and 3D, written once):
 Laws:
 
 * :class:`ConstantTorque` -- the constant directional torque (Ai et al. 2011
-  model type A, LIGGGHTS ``rolling_friction cdt``):
-  M_r = -mu_r R* |F_n| u/|u|; no history.
+  model type A): M_r = -mu_r R* |F_n| u/|u|; no history. LIGGGHTS'
+  ``rolling_friction cdt`` is this law with the elastic normal force k_n delta
+  instead of |F_n| and u/|w_i - w_j| (twist included) instead of u/|u|.
 * :class:`RollingSpring` -- Iwashita & Oda (2000) rolling spring with a
-  plastic limit (the elastic-plastic spring-dashpot, Ai et al. 2011 type C;
-  LIGGGHTS ``rolling_friction epsd2``): the rolling angle theta_r accumulates
+  plastic limit (the elastic-plastic spring-dashpot, Ai et al. 2011 type C,
+  close to LIGGGHTS ``rolling_friction epsd``, which takes k_n the secant
+  stiffness F_n/delta, 2/3 of the tangent one for Hertz, stores the torque
+  rather than the angle and does not cap its dashpot): the rolling angle theta_r accumulates
   u dt, M_r = -k_r theta_r - eta_r u with |M_r| <= mu_r R* |F_n|; the spring
   is the tangential spring-slider mechanism (:func:`~jaxdem.contact.tangential.spring_slider`)
   applied to angles and torques.
@@ -100,7 +103,7 @@ def _finish(c: Contact, torque: Array, history: Array, energy: Array) -> Rolling
 
 @pytree_dataclass
 class ConstantTorque:
-    """Constant directional rolling torque (Ai et al. 2011 type A; LIGGGHTS ``rolling_friction cdt``).
+    """Constant directional rolling torque (Ai et al. 2011 type A; compare LIGGGHTS ``rolling_friction cdt``, module doc).
 
         M_r = -mu_r R* |F_n| u / |u|,   u = (w_i - w_j) x n
         M_w = -mu_w R* |F_n| sign(w_n) n            (3D, with ``twisting_friction``)
@@ -142,14 +145,17 @@ def _spring_torque(c: Contact, normal: NormalForce, history: Array, dt, friction
     """Elastic-plastic rolling (and twisting) spring shared by :class:`RollingSpring` and :class:`Jiang`.
 
     k_r = beta k_n R*^2 (k_n the normal law's tangent stiffness),
-    eta_r = 2 zeta_r sqrt(k_r I_r) with I_r = 7/5 m* a_i^2 (a solid sphere
-    rolling about its contact point; Ai et al. 2011 eq. 13 for equal spheres).
+    eta_r = 2 zeta_r sqrt(k_r I_r) with 1/I_r = 1/(I_i + m_i a_i^2) + 1/(I_j + m_j a_j^2)
+    (each body turning about the contact point; Ai et al. 2011 eq. 13), the same in
+    both rows of a pair, so the dashpot torques cancel pair by pair. 7/5 m* a_i^2,
+    its value for equal solid spheres, where a contact does not carry I_r.
     """
     n = c.normal
     dim = n.shape[-1]
     friction = jnp.asarray(friction)
     k_r = jnp.asarray(stiffness_ratio) * normal.stiffness * c.radius**2
-    eta = 2.0 * jnp.asarray(damping) * jnp.sqrt(k_r * 1.4 * c.mass * c.arm**2)
+    inertia = 1.4 * c.mass * c.arm**2 if c.rolling_inertia is None else c.rolling_inertia
+    eta = 2.0 * jnp.asarray(damping) * jnp.sqrt(k_r * inertia)
     rolled = spring_slider(c._replace(velocity=rolling_rate(c)), history[..., :dim], k_r, eta, friction * c.radius, normal, dt)
     torque, energy, parts = cross(n, rolled.force), rolled.energy, [rolled.history]
     if twisting_friction is not None and dim == 3:
@@ -167,7 +173,7 @@ class RollingSpring:
 
         theta_r += u dt (kept in the tangent plane),   u = (w_i - w_j) x n
         M_r = n x f,   f = -k_r theta_r - eta_r u,   |f| <= mu_r R* |F_n|
-        k_r = beta k_n R*^2,   eta_r = 2 zeta_r sqrt(k_r 7/5 m* a_i^2)
+        k_r = beta k_n R*^2,   eta_r = 2 zeta_r sqrt(k_r I_r)
 
     At the limit theta_r is rescaled so that k_r |theta_r| = mu_r R* |F_n| (the
     plastic rolling), and the dashpot is off while rolling plastically. A

@@ -23,12 +23,19 @@ the tangent plane). Every step:
    the stored spring energy always matches the spring force applied (without
    that, the energy balance of a damped frictional assembly fails by ~1 %).
 
-Convention chosen deliberately: the history holds the *spring* part only.
-LIGGGHTS/LAMMPS instead fold the dashpot force into the history on slip,
-xi = -(F_t)/k_t; in prototypes that made the rebound spin of an oblique impact
-converge slowly with dt (2-7 % off at dt = 0.01 t_R) while the spring-only
-history converged to 0.05 % (``docs/design.md``). The contact's history is
-dropped (reset to zero) as soon as the overlap vanishes.
+Convention chosen deliberately (``convention="capped"``, the default): the
+history holds the *spring* part only, and the total force never exceeds the
+Coulomb limit. LAMMPS' ``gran/hooke/history`` instead folds the dashpot force
+into the history on slip, xi = -(F_t)/k_t; in prototypes that made the rebound
+spin of an oblique impact converge slowly with dt (2-7 % off at dt = 0.01 t_R)
+while the spring-only history converged to 0.05 % (shared/NOTES.md).
+LIGGGHTS' ``tangential history`` (``convention="liggghts"``, step for step:
+src/tangential_model_history.h) also keeps the spring part and caps it alone,
+but adds xi += v_t dt before projecting it (no rescale to its length) and does
+not cap the dashpot while sticking, so |F_t| may exceed mu |F_n| by gamma_t |v_t|.
+The two converge in dt alike and differ in the rebound spin of a damped oblique
+impact by up to 4.6 % (``docs/design.md``). The contact's history is dropped
+(reset to zero) as soon as the overlap vanishes (both).
 
 References:
   P. A. Cundall, O. D. L. Strack (1979) Geotechnique 29(1):47-65.
@@ -102,14 +109,21 @@ def rotate_into_plane(x: Array, n: Array) -> Array:
     return x * jnp.minimum(length / _norm(x), MAX_ROTATION_STRETCH)[..., None]
 
 
-def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: Array, normal: NormalForce, dt) -> TangentialForce:
-    """One step of the elastic-history spring + Coulomb slider (see module doc).
+#: the tangential conventions (module doc): jaxdem's, and LIGGGHTS' ``tangential history``
+CONVENTIONS = ("capped", "liggghts")
+
+
+def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: Array, normal: NormalForce, dt,
+                  convention: str = "capped") -> TangentialForce:
+    """One step of the elastic-history spring + Coulomb slider (see module doc for the two conventions).
 
     The same mechanism serves the rolling spring of
     :mod:`jaxdem.contact.rolling` (a torque-like "force", an angle-like history).
     """
     n = c.normal
     v_t = tangent_part(c.velocity, n)
+    if convention == "liggghts":
+        return _liggghts_slider(c, xi, k_t, gamma_t, friction, normal, dt, v_t)
     # 1. rotate the stored displacement into the current tangent plane (keep its length)
     xi = rotate_into_plane(xi, n)
     # 2. accumulate the relative tangential displacement
@@ -125,6 +139,11 @@ def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: A
     # history stays the spring part of the force actually applied
     cap = _shrink(limit, _norm(f_spring + f_damp))[..., None]
     f_spring, f_damp, xi = f_spring * cap, f_damp * cap, xi * cap
+    return _on_contact(c, xi, k_t, f_spring, f_damp)
+
+
+def _on_contact(c: Contact, xi: Array, k_t: Array, f_spring: Array, f_damp: Array) -> TangentialForce:
+    """The step's outputs where the contact is active, zero elsewhere (the history is dropped as it opens)."""
     active = c.active[..., None]
     zero = jnp.zeros_like(xi)
     return TangentialForce(
@@ -150,10 +169,15 @@ class LinearCoulomb:
       stiffness_ratio: k_t / k_n, an array leaf (2/7 gives equal normal and
         tangential oscillation periods for a sphere).
       damped: whether the tangential dashpot is present.
+      convention: ``"capped"`` (jaxdem's, the default) or ``"liggghts"`` (module doc).
     """
 
     stiffness_ratio: Array = 2.0 / 7.0
     damped: bool = static_field(default=False)
+    convention: str = static_field(default="capped")
+
+    def __post_init__(self):
+        _check_convention("LinearCoulomb", self.convention)
 
     def history_width(self, dim: int) -> int:
         return dim
@@ -164,7 +188,7 @@ class LinearCoulomb:
     def __call__(self, c: Contact, mat: PairMaterial, normal: NormalForce, xi: Array, dt) -> TangentialForce:
         k_t = self.stiffness(c, mat, normal)
         gamma = 2.0 * damping_ratio(mat.restitution) * jnp.sqrt(k_t * c.mass) if self.damped else jnp.zeros_like(k_t)
-        return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt)
+        return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt, self.convention)
 
 
 @pytree_dataclass
@@ -176,9 +200,15 @@ class Mindlin:
 
     Attributes:
       damped: whether the tangential dashpot is present (LIGGGHTS: yes).
+      convention: ``"capped"`` (jaxdem's, the default: spring and dashpot capped
+        together) or ``"liggghts"`` (LIGGGHTS' step, the dashpot not capped; module doc).
     """
 
     damped: bool = static_field(default=True)
+    convention: str = static_field(default="capped")
+
+    def __post_init__(self):
+        _check_convention("Mindlin", self.convention)
 
     def history_width(self, dim: int) -> int:
         return dim
@@ -194,7 +224,28 @@ class Mindlin:
             gamma = 2.0 * jnp.sqrt(5.0 / 6.0) * jnp.abs(beta) * jnp.sqrt(k_t * c.mass)
         else:
             gamma = jnp.zeros_like(k_t)
-        return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt)
+        return spring_slider(c, xi, k_t, gamma, mat.friction, normal, dt, self.convention)
+
+
+def _liggghts_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: Array, normal: NormalForce, dt, v_t) -> TangentialForce:
+    """LIGGGHTS-PUBLIC 3.8's ``tangential history`` (src/tangential_model_history.h), step for step.
+
+    xi += v_t dt, then projected into the tangent plane (not rescaled); if
+    k_t |xi| > mu |F_n| the spring force is scaled to the limit, xi = -F_t / k_t,
+    and no dashpot acts; else F_t = -k_t xi - gamma_t v_t, not capped.
+    """
+    n = c.normal
+    xi = tangent_part(xi + v_t * dt, n)
+    slip = _shrink(friction * jnp.abs(normal.total), k_t * _norm(xi))
+    xi = xi * slip[..., None]
+    f_spring = -k_t[..., None] * xi
+    f_damp = jnp.where((slip < 1.0)[..., None], 0.0, -gamma_t[..., None] * v_t)
+    return _on_contact(c, xi, k_t, f_spring, f_damp)
+
+
+def _check_convention(owner: str, convention: str) -> None:
+    if convention not in CONVENTIONS:
+        raise ValueError(f"{owner}.convention must be one of {CONVENTIONS}; got {convention!r}")
 
 
 def _virgin(size: Array, limit: Array, slip_size: Array) -> Array:

@@ -45,7 +45,7 @@ import numpy as np
 from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
-from .._validate import require
+from .._validate import require, require_finite
 from ..contact.geometry import dot
 from ..forces import branch_vectors
 from ..simulate import SimState, advance
@@ -92,9 +92,14 @@ class Stage:
             rate = jnp.diag(rate)
         if rate.shape != (dim, dim):
             raise ValueError(f"Stage.strain_rate must be (dim,) or (dim, dim) = ({dim}, {dim}); got {rate.shape}")
+        require_finite("Stage.strain_rate", rate)  # a NaN rate would surface at the first step as a bad dt
         if np.any(np.tril(np.asarray(rate), -1) != 0):
             raise ValueError("Stage.strain_rate must be upper triangular (L[a, b], a < b, shears axis a along b)")
-        stress = jnp.zeros(dim) if stress is None else jnp.broadcast_to(jnp.asarray(stress, dtype=float), (dim,))
+        try:
+            stress = jnp.zeros(dim) if stress is None else jnp.broadcast_to(jnp.asarray(stress, dtype=float), (dim,))
+        except (TypeError, ValueError) as err:
+            raise ValueError(f"Stage.stress must be a number or one per axis ({dim}); got {stress!r}") from err
+        require_finite("Stage.stress", stress)
         require("Stage.stress", np.asarray(stress)[list(mask)], lambda s: np.isfinite(s) & (s > 0), "finite and > 0 Pa on stress-controlled axes")
         require("Stage.max_rate", max_rate, lambda r: np.isfinite(r) & (r > 0), "finite and > 0 1/s")
         require("Stage.gain", gain, lambda g: (g > 0) & (g <= 1), "in (0, 1]")

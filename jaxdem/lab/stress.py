@@ -36,7 +36,7 @@ import jax.numpy as jnp
 from jax import Array
 
 from ..contact.geometry import dot
-from ..forces import branch_vectors
+from ..forces import branch_vectors, wall_residual
 
 
 def _volume(state, thickness):
@@ -64,7 +64,9 @@ def contact_stress_from_branches(state, d: Array, particle_force: Array, wall_fo
     sigma = -0.5 * jnp.einsum("nki,nkj->ij", particle_force, d)
     if wall_force is not None:
         walls = state.walls
-        s = dot(state.position[:, None] - walls.point[None], walls.normal[None])  # (N, W) distance
+        d = state.position[:, None] - walls.point[None]
+        residual = wall_residual(state)
+        s = dot(d if residual is None else d + residual, walls.normal[None])  # (N, W) distance
         arm = -s[..., None] * walls.normal[None]  # centre -> contact point
         sigma = sigma - jnp.einsum("nwi,nwj->ij", wall_force, arm)
     return sigma / volume
