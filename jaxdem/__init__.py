@@ -17,5 +17,6 @@ from .simulate import init as init, rollout as rollout, run as run, slot_history
 from .state import Planes as Planes, State as State, box_walls as box_walls, overlaps as overlaps
 from .timestep import critical_step as critical_step, hertz_contact_time as hertz_contact_time
 from .timestep import rayleigh_step as rayleigh_step, recommended_step as recommended_step, stable_step as stable_step
-from . import analysis as analysis, compensated as compensated, config as config, io as io, job as job, lab as lab, specimen as specimen
+from . import analysis as analysis, calibrate as calibrate, compensated as compensated, config as config, io as io, job as job, lab as lab
+from . import plot as plot, specimen as specimen, vtk as vtk
 from .io import open as open  # noqa: A001 - jaxdem.open(path) -> xarray.Dataset

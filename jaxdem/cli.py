@@ -37,6 +37,19 @@ def _overrides(args) -> dict:
     return out
 
 
+#: a flag's key replaces its alternative in the file (--steps the file's duration, --dt its dt_fraction, --records its every)
+_ALTERNATIVES = (("steps", "time", "duration"), ("dt", "time", "dt_fraction"), ("records", "record", "every"))
+
+
+def _without_alternatives(data: dict, args) -> dict:
+    """The file's config less the keys a flag replaces (so that ``--dt`` works on a config that gives ``dt_fraction``)."""
+    data = dict(data)
+    for flag, section, key in _ALTERNATIVES:
+        if getattr(args, flag) is not None and isinstance(data.get(section), dict):
+            data[section] = {k: v for k, v in data[section].items() if k != key}
+    return data
+
+
 def _merge(base: dict, extra: dict) -> dict:
     merged = dict(base)
     for key, value in extra.items():
@@ -84,7 +97,7 @@ def _run(args) -> int:
         except tomllib.TOMLDecodeError as exc:
             raise SystemExit(f"{args.config}: not valid TOML: {exc}") from None
     try:
-        cfg = config.validate(_merge(data, _overrides(args)), source)
+        cfg = config.validate(_merge(_without_alternatives(data, args), _overrides(args)), source)
     except config.ConfigError as exc:
         raise SystemExit(str(exc)) from None
     _enable_precision(cfg.precision)
@@ -96,8 +109,8 @@ def _run(args) -> int:
     t0 = time.perf_counter()
     try:
         sim, path = job.run(cfg, progress=not args.quiet)
-    except config.ConfigError as exc:
-        raise SystemExit(str(exc)) from None
+    except (config.ConfigError, ValueError) as exc:  # bad input the schema cannot see (named by the API): a message, not a traceback
+        raise SystemExit(f"{args.config or 'default scene'}: {exc}") from None
     wall = time.perf_counter() - t0
     if cfg.lab is not None:
         return _lab_summary(cfg, sim, path, wall)

@@ -36,7 +36,8 @@ class ConfigError(ValueError):
 
 
 class _Section(BaseModel):
-    model_config = ConfigDict(extra="forbid", strict=True, frozen=True)
+    # no NaN or inf anywhere (a NaN wall velocity ran to the end and wrote NaN); the material table allows inf (rigid)
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=False)
 
 
 Positive = Annotated[float, Field(gt=0)]
@@ -169,6 +170,8 @@ class MaterialsConfig(_Section):
     restitution may also be (M, M) tables for unlike pairs (default: arithmetic mean).
     Allowed: young > 0 Pa (inf: rigid), poisson in (-1, 0.5), density > 0, friction >= 0,
     restitution in (0, 1]."""
+
+    model_config = ConfigDict(extra="forbid", strict=True, frozen=True, allow_inf_nan=True)  # young = inf: rigid (ranges below)
 
     young: float | list[float] = 5.0e6  # Pa
     poisson: float | list[float] = 0.3  # Poisson's ratio nu
@@ -417,6 +420,21 @@ class RunConfig(_Section):
             # the default fields without 'energy' (a copy: the sections are frozen)
             return self.model_copy(update={"record": self.record.model_copy(update={"fields": [f for f in self.record.fields if f != "energy"]})})
         return self
+
+    @model_validator(mode="after")
+    def _energy(self):
+        """'energy' (a default field) only where the ledger books the scene: core laws, no periodic cell, no lab."""
+        if "energy" not in self.record.fields or self.lab is not None:
+            return self
+        c = self.contact
+        why = ("the contact model (the energy ledger books only Hertz/linear normal and Mindlin/linear tangential laws)"
+               if c.rolling != "none" or c.normal == "thornton" or c.tangential == "mindlin_deresiewicz" else
+               "a periodic cell (its work is not booked)" if getattr(self.particles, "periodic", False) else None)
+        if why is None:
+            return self
+        if "fields" in self.record.model_fields_set:
+            raise ValueError(f"record.fields: 'energy' is not booked for {why}; list the fields without it")
+        return self.model_copy(update={"record": self.record.model_copy(update={"fields": [f for f in self.record.fields if f != "energy"]})})
 
     @model_validator(mode="after")
     def _stages_or_time(self):

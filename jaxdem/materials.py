@@ -30,7 +30,7 @@ import numpy as np
 from jax import Array
 
 from ._pytree import pytree_dataclass
-from ._validate import require
+from ._validate import is_concrete, require
 
 
 class PairMaterial(NamedTuple):
@@ -64,11 +64,13 @@ class Materials:
     def create(cls, young, poisson, density, friction=0.0, restitution=1.0) -> "Materials":
         """Build and validate a table; scalars make a one-material table."""
         young = jnp.atleast_1d(jnp.asarray(young, dtype=float))
+        if young.ndim != 1:
+            raise ValueError(f"Materials.young must be a number or one value per material (M,); got shape {young.shape}")
         m = young.shape[0]
-        poisson = jnp.broadcast_to(jnp.asarray(poisson, dtype=float), (m,))
-        density = jnp.broadcast_to(jnp.asarray(density, dtype=float), (m,))
-        friction = _pair_table(friction, m)
-        restitution = _pair_table(restitution, m)
+        poisson = _per_material("Materials.poisson", poisson, m)
+        density = _per_material("Materials.density", density, m)
+        friction = _pair_table("Materials.friction", friction, m)
+        restitution = _pair_table("Materials.restitution", restitution, m)
         mats = cls(young, poisson, density, friction, restitution)
         mats.validate()
         return mats
@@ -99,12 +101,25 @@ class Materials:
         return PairMaterial(young, shear, self.friction[mi, mj], self.restitution[mi, mj])
 
 
-def _pair_table(value, m: int) -> Array:
+def _per_material(name: str, value, m: int) -> Array:
+    value = jnp.asarray(value, dtype=float)
+    if value.shape not in ((), (m,)):
+        raise ValueError(f"{name} must be a number or one value per material ({m},); got shape {value.shape}")
+    return jnp.broadcast_to(value, (m,))
+
+
+def _pair_table(name: str, value, m: int) -> Array:
+    """A per-pair property: a number, one per material (pairs take the mean), or a symmetric (M, M) table."""
     value = jnp.asarray(value, dtype=float)
     if value.ndim == 2:
         if value.shape != (m, m):
-            raise ValueError(f"pair table must have shape ({m}, {m}); got {value.shape}")
+            raise ValueError(f"{name} as a pair table must have shape ({m}, {m}); got {value.shape}")
+        table = np.asarray(value) if is_concrete(value) else None  # traced (a calibrated table): checked when built concretely
+        if table is not None and not np.array_equal(table, table.T, equal_nan=True):
+            raise ValueError(f"{name} as a pair table must be symmetric (the pair (a, b) is the pair (b, a)); got {table.tolist()}")
         return value
+    if value.shape not in ((), (m,)):
+        raise ValueError(f"{name} must be a number, one value per material ({m},) or a ({m}, {m}) pair table; got shape {value.shape}")
     per_material = jnp.broadcast_to(value, (m,))
     return 0.5 * (per_material[:, None] + per_material[None, :])
 

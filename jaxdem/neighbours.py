@@ -861,8 +861,8 @@ class NeighbourSearch:
         radius = np.asarray(radius)
         r_max = float(radius.max())
         skin = 0.2 * r_max if skin is None else float(skin)
-        if skin <= 0:
-            raise ValueError(f"skin must be > 0 m; got {skin}")
+        if not (np.isfinite(skin) and skin > 0):
+            raise ValueError(f"skin must be finite and > 0 m; got {skin}")
         if capacity_multiplier < 1:
             raise ValueError(f"capacity_multiplier must be >= 1; got {capacity_multiplier}")
         if backend not in BACKENDS:

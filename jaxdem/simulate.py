@@ -32,6 +32,7 @@ from jax import Array
 from . import compensated
 from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
+from ._validate import require_finite
 from .contact.model import ContactModel
 from .damping import validate as damping_validate
 from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, RUNAWAY_SPIN, UNSTABLE_STEP, SimulationError
@@ -152,6 +153,12 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
         raise ValueError(f"System.applied_force must have the shape of the positions {state.position.shape}; got {jnp.shape(system.applied_force)}")
     if system.gravity is not None and jnp.shape(system.gravity) != (state.dim,):
         raise ValueError(f"System.gravity must have shape ({state.dim},); got {jnp.shape(system.gravity)}")
+    if jnp.ndim(system.dt) != 0:
+        raise ValueError(f"System.dt must be a number (one time step); got shape {jnp.shape(system.dt)}")
+    if check:
+        for name, value in (("System.gravity", system.gravity), ("System.applied_force", system.applied_force)):
+            if value is not None:
+                require_finite(name, value)
     damping_validate(system.damping)
     if system.track_energy and (system.damping is not None or state.cell is not None):
         raise ValueError("track_energy=True cannot be combined with System.damping or a periodic State.cell (their work is not booked)")
@@ -452,6 +459,11 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     return code, jnp.where(first < state.count, first, -1).astype(jnp.int32)
 
 
+def _is_count(value, zero: bool = False) -> bool:
+    """An integer (a Python or NumPy int; not a bool or a float) >= 1 (>= 0 with ``zero``)."""
+    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= (0 if zero else 1)
+
+
 def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int | None = None) -> SimState:
     """``n_steps`` steps in one ``lax.scan`` (pure: for ``jit``, ``grad`` and ``vmap``).
 
@@ -463,6 +475,10 @@ def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int |
     With ``checkpoint_every`` the scan runs in checkpointed blocks so that
     reverse-mode memory grows with n_steps / checkpoint_every.
     """
+    if not _is_count(n_steps, zero=True):
+        raise ValueError(f"n_steps must be an integer >= 0; got {n_steps!r}")
+    if checkpoint_every is not None and not _is_count(checkpoint_every):
+        raise ValueError(f"checkpoint_every must be an integer > 0 (or None); got {checkpoint_every!r}")
     if checkpoint_every is None:
         return jax.lax.scan(lambda s, _: (step(system, s), None), sim, None, length=n_steps)[0]
     blocks, rest = divmod(n_steps, checkpoint_every)
@@ -684,17 +700,25 @@ def run(
     Returns:
       The final :class:`SimState` and the :class:`Trajectory`.
     """
+    if isinstance(record, str):
+        raise ValueError(f"record must be a sequence of field names, e.g. ({record!r},); got the string {record!r}")
     fields = tuple(record)
     unknown = [f for f in fields if f not in RECORDABLE]
     if unknown:
         raise ValueError(f"record: unknown field(s) {unknown}; allowed: {list(RECORDABLE)}")
     if "orientation" in fields and sim.state.orientation is None:
         raise ValueError("record: 'orientation' needs a State that tracks it (State.create(..., orientation=True))")
-    if n_steps < 0:
-        raise ValueError(f"n_steps must be >= 0; got {n_steps}")
+    walled = [f for f in fields if f in ("wall_force", "wall_position")]
+    if walled and sim.state.walls is None:
+        raise ValueError(f"record: {walled} need walls; this state has none")
+    if not _is_count(n_steps, zero=True):
+        raise ValueError(f"n_steps must be an integer >= 0; got {n_steps!r}")
+    n_steps = int(n_steps)
+    if record_every is not None and not _is_count(record_every):
+        raise ValueError(f"record_every must be an integer > 0 (or None: one record at the end); got {record_every!r}")
+    if records_per_chunk is not None and not _is_count(records_per_chunk):
+        raise ValueError(f"records_per_chunk must be an integer > 0 (or None); got {records_per_chunk!r}")
     every = int(record_every or n_steps or 1)
-    if every <= 0:
-        raise ValueError(f"record_every must be > 0; got {record_every}")
     total_records, rest = divmod(n_steps, every)
     if rest:
         raise ValueError(f"n_steps ({n_steps}) must be a multiple of record_every ({every})")

@@ -76,12 +76,19 @@ class Planes:
         if point.shape != normal.shape:
             raise ValueError(f"Planes.point {point.shape} and Planes.normal {normal.shape} must have the same shape")
         require_finite("Planes.point", point)
+        require_finite("Planes.normal", normal)
         norm = np.linalg.norm(np.asarray(normal), axis=-1)
         require("Planes.normal", norm, lambda n: n > 0, "a non-zero vector")
         normal = normal / jnp.linalg.norm(normal, axis=-1, keepdims=True)
-        velocity = jnp.zeros_like(point) if velocity is None else jnp.broadcast_to(jnp.asarray(velocity, dtype=float), point.shape)
+        velocity = jnp.zeros_like(point) if velocity is None else jnp.asarray(velocity, dtype=float)
+        if velocity.shape not in (point.shape, point.shape[1:]):
+            raise ValueError(f"Planes.velocity must have shape {point.shape[1:]} (all planes) or {point.shape} (one each); got {velocity.shape}")
+        velocity = jnp.broadcast_to(velocity, point.shape)
         require_finite("Planes.velocity", velocity)
+        if not np.all(np.mod(np.asarray(material), 1) == 0):
+            raise ValueError(f"Planes.material must be integer indices into the Materials table; got {np.asarray(material).tolist()!r}")
         material = jnp.broadcast_to(jnp.asarray(material, dtype=jnp.int32), point.shape[:1])
+        require("Planes.material", material, lambda m: m >= 0, "an index >= 0 into the Materials table")
         return cls(point, normal, velocity, material)
 
     @property
@@ -97,6 +104,11 @@ def box_walls(lower, upper, open_top: bool = False, material=0) -> Planes:
     """
     lower = np.asarray(lower, dtype=float)
     upper = np.asarray(upper, dtype=float)
+    if lower.ndim != 1 or lower.shape != upper.shape or lower.shape[0] not in (2, 3):
+        raise ValueError(f"box_walls: lower and upper must be points of the same dimension (2 or 3); got shapes {lower.shape} and {upper.shape}")
+    walled = slice(None, -1) if open_top else slice(None)  # an open top's upper[-1] is not a wall
+    if not np.all(np.isfinite(lower) & np.isfinite(upper)) or not np.all(upper[walled] > lower[walled]):
+        raise ValueError(f"box_walls: upper must exceed lower on every walled axis (finite); got lower {lower.tolist()}, upper {upper.tolist()}")
     dim = lower.shape[0]
     points, normals = [], []
     for axis in range(dim):
@@ -189,9 +201,13 @@ class State:
         if position.ndim != 2 or position.shape[1] not in (2, 3):
             raise ValueError(f"position must have shape (N, 2) or (N, 3); got {position.shape}")
         n, dim = position.shape
-        radius = jnp.broadcast_to(jnp.asarray(radius, dtype=float), (n,))
-        material = jnp.broadcast_to(jnp.asarray(material, dtype=jnp.int32), (n,))
+        radius = _per_particle("radius", radius, n, (), float)
+        if not np.all(np.mod(np.asarray(material), 1) == 0):
+            raise ValueError(f"material must be integer indices into the Materials table; got {np.asarray(material).tolist()!r}")
+        material = _per_particle("material", material, n, (), jnp.int32)
         require("material", material, lambda m: (m >= 0) & (m < materials.count), f"an index in [0, {materials.count})")
+        if walls is not None:
+            require("walls.material", walls.material, lambda m: (m >= 0) & (m < materials.count), f"an index in [0, {materials.count})")
         require("radius", radius, lambda r: (r > 0) & np.isfinite(r), "finite and > 0 m")
         rho = materials.density[material]
         if thickness is None:
@@ -204,9 +220,9 @@ class State:
             mass = jnp.pi * rho * radius**2 * thickness
             inertia = 0.5 * mass * radius**2
         r = rotation_dim(dim)
-        velocity = jnp.zeros_like(position) if velocity is None else jnp.broadcast_to(jnp.asarray(velocity, dtype=float), (n, dim))
-        angular_velocity = jnp.zeros((n, r)) if angular_velocity is None else jnp.broadcast_to(jnp.asarray(angular_velocity, dtype=float), (n, r))
-        driven = jnp.zeros(n, bool) if driven is None else jnp.broadcast_to(jnp.asarray(driven, dtype=bool), (n,))
+        velocity = jnp.zeros_like(position) if velocity is None else _per_particle("velocity", velocity, n, (dim,), float)
+        angular_velocity = jnp.zeros((n, r)) if angular_velocity is None else _per_particle("angular_velocity", angular_velocity, n, (r,), float)
+        driven = jnp.zeros(n, bool) if driven is None else _per_particle("driven", driven, n, (), bool)
         if walls is not None and walls.point.shape[1] != dim:
             raise ValueError(f"walls are {walls.point.shape[1]}-dimensional but particles are {dim}-dimensional")
         if cell is not None:
@@ -231,6 +247,9 @@ class State:
         """Raise if any particle array holds NaN/inf or a non-physical value."""
         for name in ("position", "velocity", "angular_velocity"):
             require_finite(f"State.{name}", getattr(self, name))
+        if self.walls is not None:
+            require_finite("Planes.point", self.walls.point)
+            require_finite("Planes.velocity", self.walls.velocity)
         if self.position_residual is not None:
             if tuple(self.position_residual.shape) != tuple(self.position.shape):
                 raise ValueError(f"State.position_residual must have the shape of State.position {tuple(self.position.shape)}; "
@@ -244,6 +263,16 @@ class State:
         require("State.radius", self.radius, lambda r: (r > 0) & np.isfinite(r), "finite and > 0 m")
         require("State.mass", self.mass, lambda m: (m > 0) & np.isfinite(m), "finite and > 0 kg")
         require("State.inertia", self.inertia, lambda i: (i > 0) & np.isfinite(i), "finite and > 0 kg m^2")
+
+
+def _per_particle(name: str, value, n: int, tail: tuple, dtype) -> Array:
+    """``value`` as an (n,) + tail array: given once for all particles (shape ``tail`` or (1,) + tail, NumPy's
+    broadcasting) or per particle ((n,) + tail); any other shape is refused, naming ``name``."""
+    value = jnp.asarray(value, dtype=dtype)
+    if value.shape not in (tail, (1,) + tail, (n,) + tail):
+        allowed = " or ".join(str(s) for s in dict.fromkeys([tail, (1,) + tail, (n,) + tail]))
+        raise ValueError(f"{name} must have shape {allowed} (one value for all {n} particles, or one each); got {value.shape}")
+    return jnp.broadcast_to(value, (n,) + tail)
 
 
 def overlaps(state: State) -> tuple[int, float]:

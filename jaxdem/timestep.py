@@ -32,7 +32,11 @@ The Mindlin spring of a Hertz contact is not added: at equal overlap it gives
 0.59 of the normal limit (k_t / k_n = 2(1 - nu)/(2 - nu), on m*/3.5), but the
 normal limit is taken at delta = 0.1 R*, where k_n is 3.2x (dt 1.8x) what it is at
 the delta <= 0.01 R* of working contacts, so for one contact the reference
-overlap covers it. All of these limits are for one contact: in a packing a
+overlap covers it -- up to delta ~ 0.012 R* only (where 0.59 (0.1 R*/delta)^(1/4) = 1):
+a sticking Hertz-Mindlin sphere resting at delta = 0.02 R* went unstable at 0.9x
+:func:`stable_step` (its spin grew 100x, then the slider saturated), at 0.05 R* at
+0.75x (stopped by the runaway-spin check). :func:`recommended_step` (0.2 t_R) is far
+below both. All of these limits are for one contact: in a packing a
 particle's z contacts act in parallel and its modes are stiffer (a compressed
 FCC lattice at 0.2 t_R grows a spin mode, docs/design.md), which is what the
 0.1-0.2 fractions of :func:`recommended_step` are for.
@@ -142,7 +146,11 @@ def stable_step(system, state, bonds=None) -> float:
 
     ``bonds``: the :class:`~jaxdem.bonds.BondState` of a system with a bond law.
     """
-    return min(_limits(system, state, bonds))[0]
+    return min(_limits(system, state, bonds), default=_NO_CONTACT)[0]
+
+
+#: the limit of a scene in which no contact can form (one particle, no walls): none
+_NO_CONTACT = (float("inf"), "no contact can form")
 
 
 def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
@@ -209,14 +217,18 @@ def recommended_step(system, state, fraction: float = 0.2, bonds=None) -> float:
             float(rayleigh_step(r[mat == a].min(), mats.density[a], mats.young[a], mats.poisson[a])) for a in np.unique(mat)
         ]
         return fraction * min(min(steps), stable_step(system, state, bonds))
-    return fraction * stable_step(system, state, bonds)
+    step = fraction * stable_step(system, state, bonds)
+    if not np.isfinite(step):
+        raise ValueError("no contact can form in this scene (a single particle and no walls), so no spring sets a time step: "
+                         "give dt explicitly")
+    return step
 
 
 def check_step(dt: float, system, state, bonds=None) -> None:
     """Refuse a dt at or above the stable limit, naming the limit."""
     if not np.isfinite(dt) or dt <= 0:
         raise ValueError(f"dt must be finite and > 0 s; got {dt!r}")
-    limit, rule = min(_limits(system, state, bonds))
+    limit, rule = min(_limits(system, state, bonds), default=_NO_CONTACT)
     if dt >= limit:
         raise ValueError(
             f"dt = {dt:.4g} s is above the stable limit {limit:.4g} s of central-difference integration "

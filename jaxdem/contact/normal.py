@@ -74,6 +74,9 @@ class LinearSpringDashpot:
     stiffness: Array
     clip_tensile: bool = static_field(default=False)
 
+    def validate(self) -> None:
+        require("LinearSpringDashpot.stiffness", self.stiffness, lambda k: (k > 0) & np.isfinite(k), "finite and > 0 N/m")
+
     def history_width(self, dim: int) -> int:
         return 0
 

@@ -48,9 +48,11 @@ from __future__ import annotations
 from typing import NamedTuple
 
 import jax.numpy as jnp
+import numpy as np
 from jax import Array
 
 from .._pytree import pytree_dataclass, static_field
+from .._validate import require
 from ..materials import PairMaterial
 from .geometry import Contact, clamped_overlap, dot
 from .normal import NormalForce, damping_ratio
@@ -178,6 +180,9 @@ class LinearCoulomb:
 
     def __post_init__(self):
         _check_convention("LinearCoulomb", self.convention)
+
+    def validate(self) -> None:
+        require("LinearCoulomb.stiffness_ratio", self.stiffness_ratio, lambda k: (k > 0) & np.isfinite(k), "finite and > 0")
 
     def history_width(self, dim: int) -> int:
         return dim

@@ -17,6 +17,7 @@ from .control import lab_step as lab_step
 from .quasistatic import inertial_number as inertial_number
 from .quasistatic import scale_density as scale_density
 from .quasistatic import unbalanced_force_ratio as unbalanced_force_ratio
+from . import results as results
 from .runner import begin as begin
 from .runner import converged as converged
 from .runner import run_stage as run_stage
