@@ -278,11 +278,11 @@ def test_clump_dropped_on_a_plane_comes_to_rest_carrying_its_weight():
 
 
 def test_gradient_through_a_clump_rollout_equals_central_differences():
-    """d(height, spin after the first bounce)/d(restitution) of a tilted clump landing on a frictionless plane
-    (the off-centre contact force spins it): reverse mode equals central differences. Frictionless because
-    reverse-mode gradients through Mindlin wall contacts come out NaN in the core tangential law, with or
-    without clumps (a single sphere dropped head-on shows it; see docs/clumps.md)."""
-    system, state, search = _clump_on_floor(0.02 * MM, restitution=0.5, tangential=None)
+    """d(height, spin after the first bounce)/d(restitution) of a tilted clump landing on a plane with
+    Hertz-Mindlin contacts (the off-centre contact force spins it): reverse mode equals central differences.
+    (It was frictionless while reverse-mode gradients through Mindlin wall contacts came out NaN; not reproduced
+    since the twenty-second session's check, docs/clumps.md.)"""
+    system, state, search = _clump_on_floor(0.02 * MM, restitution=0.5, tangential="mindlin")
     sim = jd.init(system, state, search)
 
     def landing(e):
