@@ -75,6 +75,9 @@ class Lattice(_Section):
     def _fits(self):
         if self.origin is not None and len(self.origin) != len(self.shape):
             raise ValueError(f"origin: must have {len(self.shape)} components, like shape")
+        if self.spacing < 2 * self.radius:
+            raise ValueError(f"spacing: {self.spacing:g} m puts neighbouring spheres of radius {self.radius:g} m into each other; "
+                             "need spacing >= 2 radius")
         if self.jitter > 0 and self.spacing * (1 - 2 * self.jitter) < 2 * self.radius:
             raise ValueError("jitter: too large for this spacing (neighbours could overlap); need spacing (1 - 2 jitter) >= 2 radius")
         return self
@@ -702,11 +705,17 @@ def _walls(cfg: RunConfig, settle_box):
         width = settle_box[0]
         return box_walls([0.0, 0.0, 0.0], [width, width, 0.0], open_top=True)
     parts = []
-    if w.lower is not None:
-        parts.append(box_walls(w.lower, w.upper, open_top=w.open_top, material=w.material))
-    for plane in w.planes:
-        parts.append(Planes.create(np.asarray([plane.point]), np.asarray([plane.normal]),
-                                   None if plane.velocity is None else np.asarray([plane.velocity]), material=plane.material))
+    try:
+        if w.lower is not None:
+            parts.append(box_walls(w.lower, w.upper, open_top=w.open_top, material=w.material))
+    except ValueError as exc:
+        raise ConfigError(f"walls: {exc}") from None
+    for k, plane in enumerate(w.planes):
+        try:
+            parts.append(Planes.create(np.asarray([plane.point]), np.asarray([plane.normal]),
+                                       None if plane.velocity is None else np.asarray([plane.velocity]), material=plane.material))
+        except ValueError as exc:
+            raise ConfigError(f"walls.planes.{k}: {exc}") from None
     if not parts:
         return None
     import jax

@@ -122,3 +122,10 @@ def test_cli_flags_replace_the_keys_they_stand_for():
     merged = cli._merge(cli._without_alternatives(data, args), cli._overrides(args))
     assert merged["time"] == {"steps": 100, "dt": 1e-7} and merged["record"] == {"fields": ["position"], "count": 4}
     config.validate(merged)
+
+
+def test_config_wall_and_lattice_errors_name_their_keys():
+    with pytest.raises(config.ConfigError, match=r"walls\.planes\.0: Planes\.normal must be a non-zero vector"):
+        config.build(config.validate({"walls": {"planes": [{"point": [0.0, 0.0, 0.0], "normal": [0.0, 0.0, 0.0]}]}}))
+    with pytest.raises(config.ConfigError, match=r"particles\.spacing: 0\.0015 m puts neighbouring spheres .* into each other"):
+        config.validate({"particles": {"kind": "lattice", "shape": [2, 2, 2], "spacing": 1.5e-3, "radius": 1e-3}})
