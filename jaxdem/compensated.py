@@ -35,7 +35,9 @@ They are switched on by themselves where a scene needs them: by
 :meth:`jaxdem.State.create` when float64 positions are rounded to float32
 coordinates beyond the plain limit (the residuals then hold what the rounding
 cut off, so the scene starts where it was placed), and by :func:`jaxdem.init`
-for any float32 state beyond it (zero residuals). :func:`enable` does it
+for any float32 state beyond it (zero residuals; ``init(check=False)`` neither
+switches them on nor refuses the scene: :func:`jaxdem.simulate.compensate_if_needed`
+does the first by hand, as :func:`jaxdem.job.resume` does for its template). :func:`enable` does it
 explicitly, e.g. for a scene that will move far from the origin during the
 run. float64 scenes never need them. Not combined with periodic cells (their
 coordinates stay inside the cell) or rigid clumps (their members are placed

@@ -193,6 +193,11 @@ def restore(template, arrays: dict[str, np.ndarray], static: np.ndarray):
         nbrs = dataclasses.replace(nbrs, max_occupancy=int(static[0]), cell_list_capacity=None if static[1] < 0 else int(static[1]))
         template = template.replace(neighbours=nbrs)
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
+    wanted = {jax.tree_util.keystr(path).lstrip(".").replace(".", "/") for path, _ in flat}
+    extra = sorted(set(arrays) - wanted)
+    if extra:  # e.g. a run with compensated positions restored into a template without them: they would be lost
+        raise ValueError(f"checkpoint does not match this scene: it has {extra}, which the template lacks (build the template "
+                         "as the run was built: the same laws, energy tracking, compensated positions)")
     leaves = []
     for path, leaf in flat:
         key = jax.tree_util.keystr(path).lstrip(".").replace(".", "/")

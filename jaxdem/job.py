@@ -28,7 +28,7 @@ import numpy as np
 
 from . import config as config_mod
 from . import io
-from .simulate import SimState, init
+from .simulate import SimState, compensate_if_needed, init
 from .simulate import run as run_steps
 
 log = logging.getLogger("jaxdem")
@@ -176,7 +176,8 @@ def resume(path: str | Path, extra_steps: int = 0, progress: bool = True) -> tup
         scene = config_mod.build(cfg)
         name, steps, motion = scene.stages[-1]
         scene.stages[-1] = (name, steps + int(attrs["extra_steps"]), motion)
-        template = init(scene.system, scene.state, scene.search, check=False, bonds=scene.bonds)
+        # init's checks are off, so switch compensated positions on as the run's checked init did
+        template = init(scene.system, compensate_if_needed(scene.state), scene.search, check=False, bonds=scene.bonds)
         sim = io.restore(template, arrays, static)
         log.info("resume %s at step %d (planned %d)", path, int(sim.step), scene.n_steps)
         sim = _execute(scene, sim, writer, progress)

@@ -127,3 +127,27 @@ def test_a_walled_pile_2_m_from_the_origin_follows_float64():
     assert far32 < max(3 * near32, 1e-5 * R)  # compensated, 2,000 R away: as close as at the origin
     plain = np.abs(_pile(2.0, jnp.float32, compensate=False) - reference).max()
     assert plain > 100 * far32  # plain float32 there: the contacts and the slow motion are lost to rounding
+
+
+def test_a_float32_config_3_m_from_the_origin_runs_and_resumes_as_at_the_origin(tmp_path):
+    """End to end: a walled float32 lattice config placed 3 m (3,000 R) out settles like the same config at the
+    origin (heights above the floor to rounding), and its checkpoint (residuals included) resumes."""
+    from jaxdem import config, io, job
+
+    def scene(offset):
+        return config.validate({
+            "precision": 32, "title": f"far{offset}", "output": {"picture": False},
+            "particles": {"kind": "lattice", "shape": [2, 2, 3], "spacing": 2.2e-3, "radius": 1e-3, "origin": [offset] * 3, "jitter": 0.02},
+            "walls": {"lower": [offset - 0.002] * 3, "upper": [offset + 0.007, offset + 0.007, offset + 0.01]},
+            "time": {"steps": 600, "dt": 1e-5}, "record": {"count": 2, "fields": ["position"]},
+        })
+
+    ends = {}
+    for offset in (0.0, 3.0):
+        sim, path = job.run(scene(offset), out=tmp_path / str(offset), progress=False)
+        assert (sim.state.position_residual is not None) == (offset > 0) and sim.state.position.dtype == jnp.float32
+        ends[offset] = compensated.exact_position(sim.state) - (offset - 0.002), path
+    np.testing.assert_allclose(ends[3.0][0], ends[0.0][0], atol=2e-4 * R)
+    sim, _ = job.resume(ends[3.0][1], extra_steps=300, progress=False)
+    assert int(sim.step) == 900 and sim.state.position_residual is not None
+    assert io.open(ends[3.0][1]).sizes["time"] == 3
