@@ -50,12 +50,13 @@ def real(name: str, value) -> float:
     return float(arr)
 
 
-def count(name: str, value) -> int:
-    """A positive integer (an int, or a float with an integer value such as 500.0)."""
+def count(name: str, value, minimum: int = 1) -> int:
+    """An integer >= ``minimum`` (an int, or a float with an integer value such as 500.0)."""
     try:
         v = real(name, value)
     except ValueError:
         v = None
-    if v is None or not np.isfinite(v) or int(v) != v or v < 1:
-        raise ValueError(f"{name} must be a positive integer; got {value!r}")
+    if v is None or not np.isfinite(v) or int(v) != v or v < minimum:
+        allowed = "a positive integer" if minimum == 1 else f"an integer >= {minimum}"
+        raise ValueError(f"{name} must be {allowed}; got {value!r}")
     return int(v)

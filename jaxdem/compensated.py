@@ -58,9 +58,18 @@ MAX_RESOLUTION_RATIO = 1e-5
 COMPENSATED_RESOLUTION_RATIO = 1e-3
 
 
-def needed(extent: float, dtype, r_min: float) -> bool:
-    """Whether coordinates up to ``extent`` [m] in ``dtype`` are too coarse for plain use with radii >= ``r_min``."""
-    return float(np.spacing(np.asarray(extent, dtype))) > MAX_RESOLUTION_RATIO * r_min
+def resolution(state) -> tuple[float, float, float]:
+    """(largest |coordinate| of the particles and wall points, the float spacing there, R_min) of ``state``."""
+    extent = float(jnp.max(jnp.abs(state.position)))
+    if state.walls is not None and state.walls.count:
+        extent = max(extent, float(jnp.max(jnp.abs(state.walls.point))))
+    return extent, float(np.spacing(np.asarray(extent, state.position.dtype))), float(jnp.min(state.radius))
+
+
+def needed(state) -> bool:
+    """Whether the coordinates of ``state`` are too coarse for plain use (spacing > MAX_RESOLUTION_RATIO R_min)."""
+    _, spacing, r_min = resolution(state)
+    return spacing > MAX_RESOLUTION_RATIO * r_min
 
 
 def two_sum(a: Array, b: Array) -> tuple[Array, Array]:

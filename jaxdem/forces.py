@@ -72,9 +72,7 @@ def branch_vectors(state: State, idx: Array) -> tuple[Array, Array, Array]:
     Also returns the gather index (padding slots point at particle 0).
     """
     j = jnp.where(idx < state.count, idx, 0)
-    dx = state.position[j] - state.position[:, None]
-    if state.position_residual is not None:  # compensated positions (jaxdem.compensated)
-        dx = dx + (state.position_residual[j] - state.position_residual[:, None])
+    dx = compensated.difference(state.position, state.position_residual, (slice(None), None), j)  # x[:, None]: each row's particle
     dx, dv = _periodic_image(state, dx, state.velocity[:, None] - state.velocity[j])
     return dx, dv, j
 

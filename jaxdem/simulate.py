@@ -32,7 +32,7 @@ from jax import Array
 from . import compensated
 from . import neighbours as nl
 from ._pytree import pytree_dataclass, static_field
-from ._validate import require_finite
+from ._validate import count as _count, require_finite
 from .contact.model import ContactModel
 from .damping import validate as damping_validate
 from .errors import EXCESSIVE_OVERLAP, NEIGHBOUR_OVERFLOW, NON_FINITE, RUNAWAY_SPIN, UNSTABLE_STEP, SimulationError
@@ -216,22 +216,14 @@ MAX_RESOLUTION_RATIO = compensated.MAX_RESOLUTION_RATIO
 COMPENSATED_RESOLUTION_RATIO = compensated.COMPENSATED_RESOLUTION_RATIO
 
 
-def _resolution(state: State) -> tuple[float, float, float]:
-    """(largest |coordinate| of particles and wall points, its float spacing, R_min)."""
-    extent = float(jnp.max(jnp.abs(state.position)))
-    if state.walls is not None and state.walls.count:
-        extent = max(extent, float(jnp.max(jnp.abs(state.walls.point))))
-    return extent, float(np.spacing(np.asarray(extent, state.position.dtype))), float(jnp.min(state.radius))
-
-
 def compensate_if_needed(state: State) -> State:
     """``state`` with compensated positions (:func:`jaxdem.compensated.enable`) where its coordinates' spacing
     exceeds :data:`MAX_RESOLUTION_RATIO` R_min and the scene allows them (free space, no clumps); else unchanged."""
     if state.position_residual is not None or state.cell is not None or state.clumps is not None:
         return state
-    extent, spacing, r_min = _resolution(state)
-    if not compensated.needed(extent, state.position.dtype, r_min):
+    if not compensated.needed(state):
         return state
+    extent, spacing, r_min = compensated.resolution(state)
     log.info("%s coordinates reach |x| = %.3g m (spacing %.3g m = %.2g R_min): compensated positions switched on "
              "(jaxdem.compensated)", np.dtype(state.position.dtype).name, extent, spacing, spacing / r_min)
     return compensated.enable(state)
@@ -251,7 +243,7 @@ def check_resolution(state: State) -> None:
     :data:`COMPENSATED_RESOLUTION_RATIO` R_min, about 8,000 R_min in float32.
     """
     dtype = state.position.dtype
-    extent, spacing, r_min = _resolution(state)
+    extent, spacing, r_min = compensated.resolution(state)
     ratio = MAX_RESOLUTION_RATIO if state.position_residual is None else COMPENSATED_RESOLUTION_RATIO
     if spacing > ratio * r_min:
         if state.position_residual is not None:
@@ -459,11 +451,6 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     return code, jnp.where(first < state.count, first, -1).astype(jnp.int32)
 
 
-def _is_count(value, zero: bool = False) -> bool:
-    """An integer (a Python or NumPy int; not a bool or a float) >= 1 (>= 0 with ``zero``)."""
-    return isinstance(value, (int, np.integer)) and not isinstance(value, bool) and value >= (0 if zero else 1)
-
-
 def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int | None = None) -> SimState:
     """``n_steps`` steps in one ``lax.scan`` (pure: for ``jit``, ``grad`` and ``vmap``).
 
@@ -475,10 +462,8 @@ def rollout(system: System, sim: SimState, n_steps: int, checkpoint_every: int |
     With ``checkpoint_every`` the scan runs in checkpointed blocks so that
     reverse-mode memory grows with n_steps / checkpoint_every.
     """
-    if not _is_count(n_steps, zero=True):
-        raise ValueError(f"n_steps must be an integer >= 0; got {n_steps!r}")
-    if checkpoint_every is not None and not _is_count(checkpoint_every):
-        raise ValueError(f"checkpoint_every must be an integer > 0 (or None); got {checkpoint_every!r}")
+    n_steps = _count("n_steps", n_steps, minimum=0)
+    checkpoint_every = None if checkpoint_every is None else _count("checkpoint_every", checkpoint_every)
     if checkpoint_every is None:
         return jax.lax.scan(lambda s, _: (step(system, s), None), sim, None, length=n_steps)[0]
     blocks, rest = divmod(n_steps, checkpoint_every)
@@ -711,13 +696,9 @@ def run(
     walled = [f for f in fields if f in ("wall_force", "wall_position")]
     if walled and sim.state.walls is None:
         raise ValueError(f"record: {walled} need walls; this state has none")
-    if not _is_count(n_steps, zero=True):
-        raise ValueError(f"n_steps must be an integer >= 0; got {n_steps!r}")
-    n_steps = int(n_steps)
-    if record_every is not None and not _is_count(record_every):
-        raise ValueError(f"record_every must be an integer > 0 (or None: one record at the end); got {record_every!r}")
-    if records_per_chunk is not None and not _is_count(records_per_chunk):
-        raise ValueError(f"records_per_chunk must be an integer > 0 (or None); got {records_per_chunk!r}")
+    n_steps = _count("n_steps", n_steps, minimum=0)
+    record_every = None if record_every is None else _count("record_every", record_every)
+    records_per_chunk = None if records_per_chunk is None else _count("records_per_chunk", records_per_chunk)
     every = int(record_every or n_steps or 1)
     total_records, rest = divmod(n_steps, every)
     if rest:

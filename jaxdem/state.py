@@ -235,12 +235,8 @@ class State:
         state = cls(position, velocity, angular_velocity, jnp.zeros_like(position), jnp.zeros((n, r)), radius, mass, inertia, material, driven, walls,
                     cell, rotated)
         state.validate()
-        if cell is None and np.asarray(given).dtype.itemsize > position.dtype.itemsize:
-            extent = float(jnp.max(jnp.abs(position)))
-            if walls is not None:
-                extent = max(extent, float(jnp.max(jnp.abs(walls.point))))
-            if compensated.needed(extent, position.dtype, float(jnp.min(radius))):  # keep what float32 cut off
-                state = compensated.enable(state, position=given)
+        if cell is None and np.asarray(given).dtype.itemsize > position.dtype.itemsize and compensated.needed(state):
+            state = compensated.enable(state, position=given)  # keep what float32 cut off
         return state
 
     def validate(self) -> None:

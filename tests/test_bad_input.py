@@ -67,14 +67,14 @@ def test_a_nan_wall_velocity_is_refused_by_init():
 
 def test_run_arguments_are_checked():
     sim = jd.init(_system(), jd.State.create(TWO, 1e-3, mats()))
-    for kw, message in [(dict(record_every=0), r"record_every must be an integer > 0"), (dict(record_every=2.5), r"record_every must be an integer > 0"),
-                        (dict(records_per_chunk=-1), r"records_per_chunk must be an integer > 0"),
+    for kw, message in [(dict(record_every=0), r"record_every must be a positive integer"), (dict(record_every=2.5), r"record_every must be a positive integer"),
+                        (dict(records_per_chunk=-1), r"records_per_chunk must be a positive integer"),
                         (dict(record="position"), r"record must be a sequence of field names, e.g. \('position',\)"),
                         (dict(record=("wall_force",)), r"record: \['wall_force'\] need walls")]:
         with pytest.raises(ValueError, match=message):
             jd.run(_system(), sim, 10, **kw)
-    for args, message in [((-3,), r"n_steps must be an integer >= 0"), ((10, -2), r"checkpoint_every must be an integer > 0"),
-                          ((10, 0), r"checkpoint_every must be an integer > 0")]:
+    for args, message in [((-3,), r"n_steps must be an integer >= 0"), ((10, -2), r"checkpoint_every must be a positive integer"),
+                          ((10, 0), r"checkpoint_every must be a positive integer")]:
         with pytest.raises(ValueError, match=message):
             jd.rollout(_system(), sim, *args)
 
