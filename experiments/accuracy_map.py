@@ -17,8 +17,8 @@ and the wall time per step. ``jaxdem.stable_step``'s limit dt_crit is given
 as well: dt/dt_crit is what a user sets.
 
 **Settle statistics.** The settle scene (N = 1,024) to the same physical
-time (0.2 s, the benchmark's 20,000 steps of 1e-5 s) with dt from 0.04 to 0.64
-of ``jaxdem.stable_step`` (the benchmark's dt is 0.08 of it), float64 and
+time (0.2 s, the benchmark's 20,000 steps of 1e-5 s) with dt from 0.08 to 0.9
+of ``jaxdem.stable_step`` (the benchmark's dt is 0.16 of it), float64 and
 float32: mean and max height, coordination and kinetic energy against the
 finest float64 run. The flow is chaotic, so any two runs differ by the
 statistical spread of the packing (the peers differ from each other by ~0.3 %
@@ -61,7 +61,7 @@ ANGLES = (5.0, 20.0, 60.0)
 FRACTIONS = (0.2, 0.1, 0.05, 0.02, 0.01, 0.005)
 REFERENCE_FRACTION = 0.0005
 SKINS = (0.05, 0.1, 0.2, 0.4, 0.8)
-SETTLE_FRACTIONS = (0.04, 0.08, 0.16, 0.32, 0.64)
+SETTLE_FRACTIONS = (0.08, 0.16, 0.32, 0.64, 0.9)  # of stable_step (the sticking Mindlin spring's limit since 2026-12-24)
 SETTLE_TIME = 0.2
 
 
@@ -149,7 +149,7 @@ def run_settle(a: int = 8):
             end, _ = jd.run(system, sim, steps)
             jax.block_until_ready(end.state.position)
             wall = time.perf_counter() - t
-            row = {"precision": precision, "dt_over_dt_crit": f, "dt": dt, "steps": steps, "wall_s_with_compile": wall, **summarize(end.state, None)}
+            row = {"precision": precision, "dt_over_dt_crit": f, "dt": dt, "dt_crit": dt / f, "steps": steps, "wall_s_with_compile": wall, **summarize(end.state, None)}
             rows.append(row)
             print(json.dumps(row), flush=True)
     return rows
@@ -252,7 +252,8 @@ def report_settle(rows):
     ref = next(r for r in rows if r["precision"] == 64 and r["dt_over_dt_crit"] == min(SETTLE_FRACTIONS))
     body = ["## Settle packing statistics against dt (`python experiments/accuracy_map.py settle`)", "",
             f"Measured {_stamp('settle')}. Settle scene, N = {ref['N']}, to t = {SETTLE_TIME} s; dt as a fraction of "
-            "`jaxdem.stable_step` (the benchmark's 1e-5 s is 0.08 of it). Differences against the float64 run at "
+            f"`jaxdem.stable_step` (the benchmark's 1e-5 s is {1e-5 / ref['dt_crit']:.2f} of it, dt_crit = {ref['dt_crit']:.3g} s: "
+            "the sticking Mindlin spring's limit). Differences against the float64 run at "
             f"{min(SETTLE_FRACTIONS)} dt_crit; the peers' spread among themselves is ~0.3 % (mean height) and ~1 % "
             "(coordination), the statistical noise of a chaotic flow.", "",
             "| precision | dt/dt_crit | steps | wall time [s] | mean z [mm] | max z [mm] | coordination | kinetic energy [J] | mean z diff | coordination diff |",
@@ -270,10 +271,17 @@ def report_settle(rows):
                 break
             ok = r["dt_over_dt_crit"]
         within[p] = ok
+    coarsest = max(SETTLE_FRACTIONS)
+    if within[64] == coarsest and within[32] == coarsest:
+        tail = (f"up to the coarsest measured step, {coarsest} dt_crit, in both precisions: the stable limit is the bound. "
+                "(The map of 2026-12-16, against the normal spring's limit before the Mindlin spring was counted, "
+                "measured 0.64 of that limit, 1.26 of today's: mean height 4 % low, coordination 6-8 % high; "
+                "`init` now refuses such a step.)")
+    else:
+        tail = (f"for every measured dt up to {within[64]} dt_crit in float64 and {within[32]} dt_crit in float32; beyond, "
+                "the coarsest step packs the spheres measurably lower and denser (contacts are entered too deep within one step).")
     body += ["", "Within the settle benchmark's bands (mean height within 1 %, coordination within 3 % of the reference) "
-             f"for every measured dt up to {within[64]} dt_crit in float64 and {within[32]} dt_crit in float32; beyond, the "
-             "coarsest step packs the spheres measurably lower and denser (contacts are entered too deep within one step). "
-             "float32 differs from float64 by no more than two float64 runs at different dt differ from each other."]
+             + tail + " float32 differs from float64 by no more than two float64 runs at different dt differ from each other."]
     _section("settle", body)
 
 

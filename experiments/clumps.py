@@ -54,7 +54,7 @@ def scene(bodies: int, clumps: bool, seed: int = 0):
         state = jd.State.create(centres, R, mats, walls=walls, velocity=velocity)
     system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), mats, jnp.asarray(1.0), jnp.asarray([0.0, 0.0, -9.81]),
                        damping=jd.LocalDamping(jnp.asarray(0.3)))
-    system = system.replace(dt=jnp.asarray(0.3 * jd.stable_step(system, state)))
+    system = system.replace(dt=jnp.asarray(0.63 * jd.stable_step(system, state)))  # 0.3 of the normal limit: the results
     search = jd.NeighbourSearch.for_particles(state.position, state.radius, box=[side * 3.5 * R, side * 3.5 * R, (layers + 1) * 3.5 * R])
     return system, state, search, side * 3.5 * R
 

@@ -15,11 +15,22 @@ Besides the normal spring, :func:`stable_step` takes the smallest limit of the
 other springs a scene has (each an oscillator of its own, the stiffness on the
 mass or inertia it moves):
 
-* a linear tangential spring (:class:`LinearCoulomb` on a linear normal law)
+* a linear tangential spring (:class:`LinearCoulomb`, k_t = ratio x the normal law's stiffness above)
   while it sticks: it moves both centres and spins both spheres, so its mass is
   m_t = 1 / (1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j) = m*/3.5 for two solid
   spheres (m*/3 for disks; a wall: drop the j terms), its dashpot at
   zeta sqrt(m*/m_t);
+* a sticking Mindlin spring (:class:`Mindlin`, :class:`MindlinDeresiewicz`'s
+  no-slip slope) k_t = 8 G* sqrt(R* delta) at the same reference overlap, on m_t,
+  its dashpot (Mindlin's gamma_t = 2 sqrt(5/6) |beta| sqrt(k_t m*)) at
+  sqrt(5/6) |beta| sqrt(m*/m_t). At equal overlap k_t / k_n = 4 G*/E* =
+  2(1 - nu)/(2 - nu) for like materials, on m*/3.5: the tangential mode is the
+  stiffer one, and for a Hertz-Mindlin scene this limit is 0.5-0.6x the normal
+  one (0.59x undamped at nu = 0.3). Until the twenty-third session it was left
+  out, on the argument that the reference overlap covers it; that held only up to
+  delta ~ 0.012 R*: a sticking sphere resting at delta = 0.02 R* went unstable at
+  0.9x the old limit (its spin grew 100x, then the slider saturated), at
+  0.05 R* at 0.75x.
 * a rolling spring (:class:`RollingSpring`, :class:`Jiang`): k_r on
   I* = I_i I_j / (I_i + I_j); its dashpot, sized on the rolling inertia I_r
   (each body about the contact point), damps this mode at zeta_r sqrt(I_r / I*),
@@ -28,15 +39,7 @@ mass or inertia it moves):
   with the contact law's normal stiffness on m*, shear k_s A on m_t, bending
   k_n I_b and twisting k_s J on I* (parallel bonds; contact bonds: k_n, k_s), per bond.
 
-The Mindlin spring of a Hertz contact is not added: at equal overlap it gives
-0.59 of the normal limit (k_t / k_n = 2(1 - nu)/(2 - nu), on m*/3.5), but the
-normal limit is taken at delta = 0.1 R*, where k_n is 3.2x (dt 1.8x) what it is at
-the delta <= 0.01 R* of working contacts, so for one contact the reference
-overlap covers it -- up to delta ~ 0.012 R* only (where 0.59 (0.1 R*/delta)^(1/4) = 1):
-a sticking Hertz-Mindlin sphere resting at delta = 0.02 R* went unstable at 0.9x
-:func:`stable_step` (its spin grew 100x, then the slider saturated), at 0.05 R* at
-0.75x (stopped by the runaway-spin check). :func:`recommended_step` (0.2 t_R) is far
-below both. All of these limits are for one contact: in a packing a
+All of these limits are for one contact: in a packing a
 particle's z contacts act in parallel and its modes are stiffer (a compressed
 FCC lattice at 0.2 t_R grows a spin mode, docs/design.md), which is what the
 0.1-0.2 fractions of :func:`recommended_step` are for.
@@ -49,7 +52,7 @@ import numpy as np
 from .contact.normal import Hertz, LinearSpringDashpot, Thornton
 from .contact.normal import damping_ratio as restitution_damping_ratio
 from .contact.rolling import Jiang, RollingSpring
-from .contact.tangential import LinearCoulomb
+from .contact.tangential import LinearCoulomb, Mindlin, MindlinDeresiewicz
 
 REFERENCE_OVERLAP = 0.1  # delta / R* at which the Hertz stiffness sets the stable limit
 
@@ -87,7 +90,7 @@ def hertz_max_force(mass, radius, young, speed):
 
 
 def _worst_pairs(system, state):
-    """Effective (m*, R*, E*, e, I*, m_t, q) of the stiffest/lightest contact kinds in the scene.
+    """Effective (m*, R*, E*, G*, e, I*, m_t, q) of the stiffest/lightest contact kinds in the scene.
 
     I* is the effective inertia of the two spins, m_t the mass a sticking tangential
     spring moves (both centres and both spins; a wall is rigid and fixed), q the
@@ -112,14 +115,14 @@ def _worst_pairs(system, state):
                 break  # a single particle has no particle-particle contacts
             pm = mats.pair(a, b)
             (m_a, r_a, i_a, s_a, q_a), (m_b, r_b, i_b, s_b, q_b) = lightest(a), lightest(b)
-            kinds.append((m_a * m_b / (m_a + m_b), r_a * r_b / (r_a + r_b), float(pm.young), float(pm.restitution),
+            kinds.append((m_a * m_b / (m_a + m_b), r_a * r_b / (r_a + r_b), float(pm.young), float(pm.shear), float(pm.restitution),
                           i_a * i_b / (i_a + i_b), 1.0 / (1.0 / m_a + 1.0 / m_b + s_a + s_b), max(q_a, q_b)))
     if state.walls is not None:
         for w in np.unique(np.asarray(state.walls.material)):
             for a in used:
                 pm = mats.pair(a, w)
                 m_a, r_a, i_a, s_a, q_a = lightest(a)
-                kinds.append((m_a, r_a, float(pm.young), float(pm.restitution), i_a, 1.0 / (1.0 / m_a + s_a), q_a))
+                kinds.append((m_a, r_a, float(pm.young), float(pm.shear), float(pm.restitution), i_a, 1.0 / (1.0 / m_a + s_a), q_a))
     return kinds
 
 
@@ -161,19 +164,15 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
         f" with k_n = 2E* sqrt(R* delta) at delta = {REFERENCE_OVERLAP} R*" if normal in ("Hertz", "Thornton") else "")
     limits = []
     beta, zeta_r = _rolling_stiffness_ratio(model.rolling)
-    linear_tangential = isinstance(model.tangential, LinearCoulomb) and isinstance(model.normal, LinearSpringDashpot)
+    tangential = model.tangential
     k_contact = 0.0
-    for m_eff, r_eff, young, e, i_eff, m_t, q in _worst_pairs(system, state):
+    for m_eff, r_eff, young, shear, e, i_eff, m_t, q in _worst_pairs(system, state):
         k = _normal_stiffness(model.normal, young, r_eff)
         k_contact = max(k_contact, k)
         zeta = float(restitution_damping_ratio(e))
         limits.append((float(critical_step(m_eff, k, zeta)), f"{normal}: {rule}"))
-        if linear_tangential:
-            k_t = float(np.max(np.asarray(model.tangential.stiffness_ratio))) * k
-            # the dashpot gamma_t = 2 zeta sqrt(k_t m*) damps the mode of mass m_t at zeta sqrt(m*/m_t)
-            zeta_t = zeta * np.sqrt(m_eff / m_t) if model.tangential.damped else 0.0
-            limits.append((float(critical_step(m_t, k_t, zeta_t)),
-                           "LinearCoulomb: 2 sqrt(m_t/k_t)(sqrt(1+zeta_t^2)-zeta_t), m_t = 1/(1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j)"))
+        if tangential is not None:
+            limits.append(_tangential_limit(tangential, k, shear, r_eff, zeta, m_eff, m_t))
         if beta is not None:
             # the dashpot 2 zeta_r sqrt(k_r I_r) damps the spin mode of inertia I* at zeta_r sqrt(I_r / I*) <= zeta_r sqrt(q)
             limits.append((float(critical_step(i_eff, beta * k * r_eff**2, zeta_r * np.sqrt(q))),
@@ -183,6 +182,30 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
         limits.append((_bond_step(system.bonds, bonds, state, k_contact),
                        f"{type(system.bonds).__name__}: the stiffest bond spring (axial, shear, bending, twisting) on its mass or inertia"))
     return limits
+
+
+def _tangential_limit(law, k_n: float, shear: float, r_eff: float, zeta: float, m_eff: float, m_t: float) -> tuple[float, str]:
+    """Critical step of a sticking tangential spring on m_t (it moves both centres and spins both bodies).
+
+    ``k_n`` is the normal stiffness the normal limit uses, ``zeta`` the normal damping ratio from the
+    restitution (|beta| of Mindlin's dashpot).
+    """
+    mass_rule = "m_t = 1/(1/m_i + 1/m_j + R_i^2/I_i + R_j^2/I_j)"
+    if isinstance(law, LinearCoulomb):
+        k_t = float(np.max(np.asarray(law.stiffness_ratio))) * k_n
+        # the dashpot gamma_t = 2 zeta sqrt(k_t m*) damps the mode of mass m_t at zeta sqrt(m*/m_t)
+        zeta_t = zeta * np.sqrt(m_eff / m_t) if law.damped else 0.0
+        return (float(critical_step(m_t, k_t, zeta_t)),
+                f"LinearCoulomb: 2 sqrt(m_t/k_t)(sqrt(1+zeta_t^2)-zeta_t), k_t = stiffness_ratio k_n, {mass_rule}")
+    if isinstance(law, (Mindlin, MindlinDeresiewicz)):
+        k_t = 8.0 * shear * np.sqrt(r_eff * REFERENCE_OVERLAP * r_eff)
+        # Mindlin's dashpot 2 sqrt(5/6) |beta| sqrt(k_t m*) damps the mode of mass m_t at sqrt(5/6) |beta| sqrt(m*/m_t)
+        damped = isinstance(law, Mindlin) and law.damped
+        zeta_t = np.sqrt(5.0 / 6.0) * zeta * np.sqrt(m_eff / m_t) if damped else 0.0
+        return (float(critical_step(m_t, k_t, zeta_t)),
+                f"{type(law).__name__}: 2 sqrt(m_t/k_t)(sqrt(1+zeta_t^2)-zeta_t), k_t = 8 G* sqrt(R* delta) "
+                f"at delta = {REFERENCE_OVERLAP} R* (sticking), {mass_rule}")
+    raise TypeError(f"no stable-step rule for {type(law).__name__}")  # pragma: no cover - new laws must say how stiff they are
 
 
 def _bond_step(law, bonds, state, k_contact: float) -> float:
@@ -206,8 +229,11 @@ def _bond_step(law, bonds, state, k_contact: float) -> float:
 def recommended_step(system, state, fraction: float = 0.2, bonds=None) -> float:
     """A dt for the scene: ``fraction`` of the Rayleigh step (Hertz) or of the critical step (linear).
 
-    LIGGGHTS warns above 0.2 t_R; 0.1-0.2 is common practice. The accuracy
-    bought by smaller fractions is measured in ``docs/accuracy.md``.
+    LIGGGHTS warns above 0.2 t_R; 0.1-0.2 is common practice. For a Hertz scene the
+    step is also kept to at most half of :func:`stable_step` (a stiff rolling spring
+    or bond takes over; a Hertz-Mindlin contact's limit is ~0.5 t_R, so 0.2 t_R is
+    ~0.4 of it). The accuracy bought by smaller fractions is measured in
+    ``docs/accuracy.md``.
     """
     if isinstance(system.model.normal, (Hertz, Thornton)):
         mats = system.materials
@@ -216,7 +242,7 @@ def recommended_step(system, state, fraction: float = 0.2, bonds=None) -> float:
         steps = [
             float(rayleigh_step(r[mat == a].min(), mats.density[a], mats.young[a], mats.poisson[a])) for a in np.unique(mat)
         ]
-        return fraction * min(min(steps), stable_step(system, state, bonds))
+        return min(fraction * min(steps), 0.5 * stable_step(system, state, bonds))
     step = fraction * stable_step(system, state, bonds)
     if not np.isfinite(step):
         raise ValueError("no contact can form in this scene (a single particle and no walls), so no spring sets a time step: "

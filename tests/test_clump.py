@@ -259,7 +259,7 @@ def _clump_on_floor(height, restitution=0.3, velocity=None, tangential="mindlin"
     state = clump.attach(jd.State.create(x, r, mats, walls=walls, velocity=velocity), mats, body)
     tangential = jd.Mindlin() if tangential == "mindlin" else tangential
     system = jd.System(jd.ContactModel(jd.Hertz(), tangential), mats, jnp.asarray(1.0), jnp.asarray([0.0, 0.0, -9.81]))
-    system = system.replace(dt=jnp.asarray(0.2 * jd.stable_step(system, state)))
+    system = system.replace(dt=jnp.asarray(0.42 * jd.stable_step(system, state)))  # the sticking Mindlin spring's limit
     return system, state, jd.NeighbourSearch.for_particles(x, r, brute_force=True)
 
 

@@ -193,7 +193,7 @@ upper = [0.02, 0.02]
 young = 1.0e9
 density = 2650.0
 [time]
-dt_fraction = 0.2
+dt_fraction = 0.39
 [lab]
 record_every = 200
 [[lab.stages]]

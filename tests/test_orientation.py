@@ -75,7 +75,7 @@ def test_rolling_sphere_rotation_equals_distance_over_radius(dim):
     state = jd.State.create(x, R, mats, velocity=v, angular_velocity=spin, walls=jd.Planes.create(np.zeros(dim), np.eye(dim)[-1]),
                             orientation=True)
     system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), mats, jnp.asarray(1.0), jnp.asarray(gravity))
-    system = system.replace(dt=jnp.asarray(0.2 * jd.stable_step(system, state)))
+    system = system.replace(dt=jnp.asarray(0.39 * jd.stable_step(system, state)))  # the sticking Mindlin spring's limit
     n = round(2.0 * R / v0 / float(system.dt))  # two radii: 2 rad
     sim = jd.init(system, state, jd.NeighbourSearch.for_particles(x, state.radius, brute_force=True))
     sim = jd.rollout(system, sim, n)

@@ -135,6 +135,45 @@ def test_the_stable_limit_includes_the_tangential_and_rolling_springs(spring):
         jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
 
 
+@pytest.mark.parametrize("restitution", [1.0, 0.5])
+def test_the_stable_limit_includes_the_mindlin_spring(restitution):
+    """A sphere pressed onto a floor to the reference overlap delta = 0.1 R (where stable_step takes the Hertz and
+    Mindlin stiffnesses), sticking (mu = 10), with a small sliding speed: the Mindlin spring k_t = 8 G* sqrt(R delta)
+    on m_t (its dashpot 2 sqrt(5/6) |beta| sqrt(k_t m) at gamma_t / (2 sqrt(k_t m_t))) sets the limit, ~0.5x the
+    normal one, and Verlet turns unstable just above the mode's exact limit (left out before the twenty-third
+    session: dt up to the normal limit passed). stable_step takes m_t = m/3.5 (lever arm R); the wall contact's arm
+    is R - delta, so the mode's own limit is 7.6 % higher here: stable_step is on the safe side of it."""
+    mats = _mats(friction=10.0, restitution=restitution)
+    r = 1e-3
+    state = jd.State.create([[0.0, 0.0, r]], r, mats, walls=jd.Planes.create([0, 0, 0], [0, 0, 1]))
+    pm = mats.pair(0, 0)
+    delta = 0.1 * r
+    load = 4.0 / 3.0 * float(pm.young) * np.sqrt(r) * delta**1.5
+    state = state.replace(position=state.position.at[0, 2].set(r - delta), velocity=state.velocity.at[0, 0].set(1e-4))
+    system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), mats, jnp.asarray(1e-6), applied_force=jnp.asarray([[0.0, 0.0, -load]]))
+    m, inertia = float(state.mass[0]), float(state.inertia[0])
+    k_t = 8.0 * float(pm.shear) * np.sqrt(r * delta)
+    log_e = np.log(restitution)
+    gamma_t = 2 * np.sqrt(5 / 6) * abs(log_e) / np.sqrt(log_e**2 + np.pi**2) * np.sqrt(k_t * m)
+
+    def crit(m_t):
+        zeta_t = gamma_t / (2 * np.sqrt(k_t * m_t))
+        return 2 * np.sqrt(m_t / k_t) * (np.sqrt(1 + zeta_t**2) - zeta_t)
+
+    limit = jd.stable_step(system, state)
+    np.testing.assert_allclose(limit, crit(m / 3.5), rtol=1e-12)
+    exact = crit(1.0 / (1.0 / m + (r - delta) ** 2 / inertia))
+    assert limit < exact < 0.7 * float(jd.critical_step(m, 2.0 * float(pm.young) * np.sqrt(r * delta)))  # below the normal limit
+    scale = 1e-4 / r  # the spin a rolling sphere at the kick speed would have
+    assert _spin_growth(system, state, 0.95 * exact, scale) < 1.5
+    try:
+        assert _spin_growth(system, state, 1.05 * exact, scale) > 5
+    except jd.SimulationError as err:  # the runaway-spin check stops the growing mode
+        assert "runaway spin" in str(err)
+    with pytest.raises(ValueError, match=r"Mindlin: 2 sqrt\(m_t/k_t\)"):
+        jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
+
+
 @pytest.mark.parametrize("damping", [0.3, 0.5])
 def test_the_rolling_limit_counts_its_dashpot_on_the_spin_mode(damping):
     """The rolling dashpot 2 zeta_r sqrt(k_r I_r) is sized on the rolling inertia I_r = I + m R^2 = 3.5 I, so it
