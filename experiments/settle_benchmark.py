@@ -48,7 +48,7 @@ def summarize(state, width):
 
 
 def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs: float = 3.75, wall_pairs: float = 0.35,
-            cells: int = scenes.SETTLED_CELL_CAPACITY):
+            cells: int = scenes.SETTLED_CELL_CAPACITY, skin: float = 0.2):
     dtype = jnp.float64 if precision == 64 else jnp.float32
     # size the list once for the settled pack instead of overflowing as it forms (LIGGGHTS' neigh_modify): 16
     # slots per row, 3.75 listed pairs per particle in the compact pair table (the settled 8k pack lists 3.39-3.42 N; the
@@ -58,7 +58,7 @@ def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs
     # reallocated and its chunk re-run (in the loop time; the row's P and Q then differ from the request)
     n = 2 * a**3
     system, state, search = scenes.settle(a, dtype=dtype, row_capacity=capacity, pair_capacity=int(pairs * n), wall_capacity=int(wall_pairs * n),
-                                           cell_capacity=cells)
+                                           cell_capacity=cells, skin=skin * scenes.SETTLE_RADIUS)
     sim = jd.init(system, state, search)
     # compile time: the chunk compiled ahead of time on its own
     t0 = time.perf_counter()
@@ -72,7 +72,7 @@ def run_one(a: int, precision: int, steps: int, chunk: int, capacity: int, pairs
     jax.block_until_ready(sim.state.position)
     loop = time.perf_counter() - t0  # includes re-runs after a neighbour-list overflow, if any
     out = dict(
-        code="jaxdem", version=jd.__version__, precision=precision, a=a, steps=steps, chunk=chunk,
+        code="jaxdem", version=jd.__version__, precision=precision, a=a, steps=steps, chunk=chunk, skin_over_R=skin,
         compile_s=round(compile_s, 2), loop_s=round(loop, 2), particle_steps_per_s=state.count * steps / loop,
         K=int(sim.neighbours.idx.shape[1]), C=int(sim.neighbours.cell_capacity), P=sim.neighbours.pairs.capacity, Q=sim.neighbours.walls.capacity, date=datetime.date.today().isoformat(), machine=platform.processor() or platform.machine(),
         jax=jax.__version__, devices=str(jax.devices()),
@@ -91,11 +91,12 @@ def main(argv=None):
     p.add_argument("--pairs", type=float, default=3.75, help="pair-table capacity per particle")
     p.add_argument("--wall-pairs", type=float, default=0.35, help="wall-table capacity per particle")
     p.add_argument("--cells", type=int, default=scenes.SETTLED_CELL_CAPACITY, help="places per grid cell")
+    p.add_argument("--skin", type=float, default=0.2, help="neighbour skin in radii (the peers' decks: 0.2)")
     p.add_argument("--out", default=str(Path(__file__).parent / "results" / "settle.jsonl"))
     args = p.parse_args(argv)
     for a in args.sizes:
         for precision in args.precision:
-            res = run_one(a, precision, args.steps, args.chunk, args.capacity, args.pairs, args.wall_pairs, args.cells)
+            res = run_one(a, precision, args.steps, args.chunk, args.capacity, args.pairs, args.wall_pairs, args.cells, args.skin)
             line = json.dumps(res)
             print(line, flush=True)
             with open(args.out, "a") as f:
