@@ -24,9 +24,10 @@ mass or inertia it moves):
   no-slip slope) k_t = 8 G* sqrt(R* delta) at the same reference overlap, on m_t,
   its dashpot (Mindlin's gamma_t = 2 sqrt(5/6) |beta| sqrt(k_t m*)) at
   sqrt(5/6) |beta| sqrt(m*/m_t). At equal overlap k_t / k_n = 4 G*/E* =
-  2(1 - nu)/(2 - nu) for like materials, on m*/3.5: the tangential mode is the
-  stiffer one, and for a Hertz-Mindlin scene this limit is 0.5-0.6x the normal
-  one (0.59x undamped at nu = 0.3). Until the twenty-third session it was left
+  2(1 - nu)/(2 - nu) for like materials (0.82 at nu = 0.3): the spring is softer,
+  but it moves the lighter m_t = m*/3.5, so its mode is the faster one, and this
+  limit is 0.59x the normal one undamped, 0.51x at e = 0.5, 0.47x at 0.3, 0.42x
+  at 0.1 (nu = 0.3). Until the twenty-third session it was left
   out, on the argument that the reference overlap covers it; that held only up to
   delta ~ 0.012 R*: a sticking sphere resting at delta = 0.02 R* went unstable at
   0.9x the old limit (its spin grew 100x, then the slider saturated), at
@@ -156,8 +157,12 @@ def stable_step(system, state, bonds=None) -> float:
 _NO_CONTACT = (float("inf"), "no contact can form")
 
 
-def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
-    """(critical step, the spring and rule that give it) for each spring of the scene."""
+#: the springs of a scene by kind: a contact's own (normal, tangential), and the rolling and bond springs
+SPRING_KINDS = ("contact", "rolling", "bond")
+
+
+def _limits(system, state, bonds=None, kinds=SPRING_KINDS) -> list[tuple[float, str]]:
+    """(critical step, the spring and rule that give it) for each spring of the scene of the given ``kinds``."""
     model = system.model
     normal = type(model.normal).__name__
     rule = "2 sqrt(m*/k_n)(sqrt(1+zeta^2)-zeta)" + (
@@ -170,15 +175,16 @@ def _limits(system, state, bonds=None) -> list[tuple[float, str]]:
         k = _normal_stiffness(model.normal, young, r_eff)
         k_contact = max(k_contact, k)
         zeta = float(restitution_damping_ratio(e))
-        limits.append((float(critical_step(m_eff, k, zeta)), f"{normal}: {rule}"))
-        if tangential is not None:
-            limits.append(_tangential_limit(tangential, k, shear, r_eff, zeta, m_eff, m_t))
-        if beta is not None:
+        if "contact" in kinds:
+            limits.append((float(critical_step(m_eff, k, zeta)), f"{normal}: {rule}"))
+            if tangential is not None:
+                limits.append(_tangential_limit(tangential, k, shear, r_eff, zeta, m_eff, m_t))
+        if beta is not None and "rolling" in kinds:
             # the dashpot 2 zeta_r sqrt(k_r I_r) damps the spin mode of inertia I* at zeta_r sqrt(I_r / I*) <= zeta_r sqrt(q)
             limits.append((float(critical_step(i_eff, beta * k * r_eff**2, zeta_r * np.sqrt(q))),
                            f"{type(model.rolling).__name__}: 2 sqrt(I*/k_r)(sqrt(1+zeta^2)-zeta), k_r = beta k_n R*^2, "
                            "zeta = zeta_r sqrt(I_r/I*)"))
-    if bonds is not None and system.bonds is not None and bonds.count:
+    if bonds is not None and system.bonds is not None and bonds.count and "bond" in kinds:
         limits.append((_bond_step(system.bonds, bonds, state, k_contact),
                        f"{type(system.bonds).__name__}: the stiffest bond spring (axial, shear, bending, twisting) on its mass or inertia"))
     return limits
@@ -230,9 +236,12 @@ def recommended_step(system, state, fraction: float = 0.2, bonds=None) -> float:
     """A dt for the scene: ``fraction`` of the Rayleigh step (Hertz) or of the critical step (linear).
 
     LIGGGHTS warns above 0.2 t_R; 0.1-0.2 is common practice. For a Hertz scene the
-    step is also kept to at most half of :func:`stable_step` (a stiff rolling spring
-    or bond takes over; a Hertz-Mindlin contact's limit is ~0.5 t_R, so 0.2 t_R is
-    ~0.4 of it). The accuracy bought by smaller fractions is measured in
+    step is also kept to at most half the limit of a contact's own springs (a
+    Hertz-Mindlin contact's sticking tangential spring sets it at 0.3-0.6 t_R,
+    lower for strong damping and against walls, so 0.2 t_R is 0.35-0.65 of it) and
+    to ``fraction`` of the rolling and bond springs' limits, as in a linear scene.
+    All of these limits are for one contact: a packing's particles have several in
+    parallel (module doc). The accuracy bought by smaller fractions is measured in
     ``docs/accuracy.md``.
     """
     if isinstance(system.model.normal, (Hertz, Thornton)):
@@ -242,7 +251,9 @@ def recommended_step(system, state, fraction: float = 0.2, bonds=None) -> float:
         steps = [
             float(rayleigh_step(r[mat == a].min(), mats.density[a], mats.young[a], mats.poisson[a])) for a in np.unique(mat)
         ]
-        return min(fraction * min(steps), 0.5 * stable_step(system, state, bonds))
+        contact = min(_limits(system, state, bonds, ("contact",)), default=_NO_CONTACT)[0]
+        others = min(_limits(system, state, bonds, ("rolling", "bond")), default=_NO_CONTACT)[0]
+        return min(fraction * min(steps), 0.5 * contact, fraction * others)
     step = fraction * stable_step(system, state, bonds)
     if not np.isfinite(step):
         raise ValueError("no contact can form in this scene (a single particle and no walls), so no spring sets a time step: "
@@ -258,5 +269,6 @@ def check_step(dt: float, system, state, bonds=None) -> None:
     if dt >= limit:
         raise ValueError(
             f"dt = {dt:.4g} s is above the stable limit {limit:.4g} s of central-difference integration "
-            f"for this scene ({rule}); use dt <= {0.2 * limit:.4g} s, e.g. jaxdem.recommended_step(...)"
+            f"for this scene ({rule}); use a dt well below it, e.g. jaxdem.recommended_step(...) = "
+            f"{recommended_step(system, state, bonds=bonds):.4g} s"
         )

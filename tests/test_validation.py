@@ -249,3 +249,23 @@ def test_bad_run_arguments():
         jd.run(system, sim, 10, record=("positions",))
     with pytest.raises(ValueError, match="must be a multiple of record_every"):
         jd.run(system, sim, 10, record_every=3)
+
+
+def test_recommended_step_is_a_fraction_of_the_rayleigh_step_kept_below_the_springs_limits():
+    """Hertz: fraction t_R, at most half a contact's own springs' limit (normal, sticking tangential) and fraction of
+    a rolling or bond spring's limit (a first version put a stiff rolling spring's scene at half its limit)."""
+    r = 1e-3
+    t_r = float(jd.rayleigh_step(r, 2500.0, 1e7, 0.3))
+    pair = jd.State.create([[0.0, 0.0, r], [2.5 * r, 0.0, r]], r, _mats())
+    hertz_mindlin = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), _mats(), jnp.asarray(1e-6))
+    assert jd.stable_step(hertz_mindlin, pair) > 0.4 * t_r
+    np.testing.assert_allclose(jd.recommended_step(hertz_mindlin, pair), 0.2 * t_r, rtol=1e-12)
+    stiff_rolling = hertz_mindlin.replace(model=jd.ContactModel(jd.Hertz(), jd.Mindlin(), jd.RollingSpring(
+        friction=jnp.asarray(0.5), stiffness_ratio=jnp.asarray(20.0))))
+    assert jd.stable_step(stiff_rolling, pair) < 0.4 * t_r  # the rolling spring sets it
+    np.testing.assert_allclose(jd.recommended_step(stiff_rolling, pair), 0.2 * jd.stable_step(stiff_rolling, pair), rtol=1e-12)
+    rigid_wall = jd.Materials.create([1e7, np.inf], 0.3, 2500.0, friction=0.5, restitution=0.3)
+    on_wall = jd.State.create([[0.0, 0.0, r]], r, rigid_wall, walls=jd.Planes.create([0, 0, 0], [0, 0, 1], material=1))
+    system = hertz_mindlin.replace(materials=rigid_wall)
+    assert jd.stable_step(system, on_wall) < 0.4 * t_r  # the sticking Mindlin spring on a rigid wall, strongly damped
+    np.testing.assert_allclose(jd.recommended_step(system, on_wall), 0.5 * jd.stable_step(system, on_wall), rtol=1e-12)
