@@ -27,7 +27,7 @@ import jax.numpy as jnp
 import numpy as np
 
 from . import config as config_mod
-from . import io
+from . import io, timestep
 from .simulate import SimState, compensate_if_needed, init
 from .simulate import run as run_steps
 
@@ -120,6 +120,15 @@ def run_lab(scene: config_mod.Scene, folder: Path, progress: bool = True) -> tup
     return lab.sim, paths
 
 
+def _of_the_limit(scene) -> str:
+    """The time step against the stable limit for the run's log, e.g. ``(0.16 of the stable step 6.38e-05 s, the
+    Mindlin spring's)``; empty where no contact can form."""
+    limit, rule = timestep.limiting_spring(scene.system, scene.state, scene.bonds)
+    if not np.isfinite(limit):
+        return ""
+    return f" ({float(scene.system.dt) / limit:.2g} of the stable step {limit:.3g} s, the {rule.split(':')[0]} spring's)"
+
+
 def run(cfg: config_mod.RunConfig, out: str | Path | None = None, progress: bool = True) -> tuple[SimState, Path]:
     """Build the scene of ``cfg`` and run it into ``OUT/NAME.h5`` (written as it goes).
 
@@ -129,14 +138,15 @@ def run(cfg: config_mod.RunConfig, out: str | Path | None = None, progress: bool
     folder = Path(out if out is not None else cfg.output.dir)
     _log_to(folder)
     if cfg.lab is not None:
-        log.info("lab test '%s': N = %d, dt = %g s, float%d -> %s", cfg.title, scene.state.count, float(scene.system.dt), cfg.precision, folder)
+        log.info("lab test '%s': N = %d, dt = %g s%s, float%d -> %s", cfg.title, scene.state.count, float(scene.system.dt),
+                 _of_the_limit(scene), cfg.precision, folder)
         sim, paths = run_lab(scene, folder, progress)
         return sim, paths[-1]
     path = folder / f"{cfg.output.name or cfg.title}.h5"
     if path.exists():
         path.unlink()
-    log.info("run '%s': N = %d, %d steps of dt = %g s, float%d -> %s", cfg.title, scene.state.count, scene.n_steps,
-             float(scene.system.dt), cfg.precision, path)
+    log.info("run '%s': N = %d, %d steps of dt = %g s%s, float%d -> %s", cfg.title, scene.state.count, scene.n_steps,
+             float(scene.system.dt), _of_the_limit(scene), cfg.precision, path)
     t0 = time.perf_counter()
     sim = init(scene.system, scene.state, scene.search, bonds=scene.bonds)
     with io.ResultsWriter(path, scene.state, attrs=_attrs(scene)) as writer:

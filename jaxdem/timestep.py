@@ -150,7 +150,13 @@ def stable_step(system, state, bonds=None) -> float:
 
     ``bonds``: the :class:`~jaxdem.bonds.BondState` of a system with a bond law.
     """
-    return min(_limits(system, state, bonds), default=_NO_CONTACT)[0]
+    return limiting_spring(system, state, bonds)[0]
+
+
+def limiting_spring(system, state, bonds=None) -> tuple[float, str]:
+    """``(stable_step, rule)``: the smallest critical step of the scene's springs and the spring and rule that
+    give it (``"Mindlin: 2 sqrt(m_t/k_t)..."``; the law's name comes first)."""
+    return min(_limits(system, state, bonds), default=_NO_CONTACT)
 
 
 #: the limit of a scene in which no contact can form (one particle, no walls): none
@@ -265,7 +271,7 @@ def check_step(dt: float, system, state, bonds=None) -> None:
     """Refuse a dt at or above the stable limit, naming the limit."""
     if not np.isfinite(dt) or dt <= 0:
         raise ValueError(f"dt must be finite and > 0 s; got {dt!r}")
-    limit, rule = min(_limits(system, state, bonds), default=_NO_CONTACT)
+    limit, rule = limiting_spring(system, state, bonds)
     if dt >= limit:
         raise ValueError(
             f"dt = {dt:.4g} s is above the stable limit {limit:.4g} s of central-difference integration "

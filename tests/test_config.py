@@ -1,6 +1,7 @@
 """Scene configs: the default scene, the shipped configs, and an error naming the key for each bad input."""
 
 import json
+import logging
 import tomllib
 from pathlib import Path
 
@@ -61,10 +62,12 @@ def test_shipped_configs_build(name):
         assert scene.system.gravity is None and scene.system.damping is not None
 
 
-def test_impact_config_gives_the_requested_restitution(tmp_path):
-    """configs/impact.toml end to end: Hertz impact with e = 0.7 at dt = 0.05 of the stable step."""
+def test_impact_config_gives_the_requested_restitution(tmp_path, caplog):
+    """configs/impact.toml end to end: Hertz impact with e = 0.7 at dt = 0.05 of the stable step (the log says so)."""
     cfg = config.load(CONFIGS / "impact.toml")
-    sim, path = job.run(cfg, out=tmp_path, progress=False)
+    with caplog.at_level(logging.INFO, logger="jaxdem"):
+        sim, path = job.run(cfg, out=tmp_path, progress=False)
+    assert "(0.05 of the stable step" in caplog.text and "the Hertz spring's)" in caplog.text
     ds = io.open(path)
     v = ds["velocity"].values[:, :, 0]
     assert np.all(v[-1, 0] < 0) and v[-1, 1] > 0, "the spheres must have separated"

@@ -162,6 +162,7 @@ def test_the_stable_limit_includes_the_mindlin_spring(restitution):
 
     limit = jd.stable_step(system, state)
     np.testing.assert_allclose(limit, crit(m / 3.5), rtol=1e-12)
+    assert jd.timestep.limiting_spring(system, state)[1].startswith("Mindlin: 2 sqrt(m_t/k_t)")
     exact = crit(1.0 / (1.0 / m + (r - delta) ** 2 / inertia))
     assert limit < exact < 0.7 * float(jd.critical_step(m, 2.0 * float(pm.young) * np.sqrt(r * delta)))  # below the normal limit
     scale = 1e-4 / r  # the spin a rolling sphere at the kick speed would have
