@@ -39,6 +39,12 @@ def require_finite(name: str, value) -> None:
     require(name, value, np.isfinite, "finite (no NaN or inf)")
 
 
+def indices(name: str, value) -> None:
+    """Refuse non-integer material indices (a float index would be truncated to another material)."""
+    if not np.all(np.mod(np.asarray(value), 1) == 0):
+        raise ValueError(f"{name} must be integer indices into the Materials table; got {np.asarray(value).tolist()!r}")
+
+
 def real(name: str, value) -> float:
     """``value`` as a float, refusing what is not a real scalar (a string, a bool, an array, None)."""
     try:

@@ -416,27 +416,24 @@ class RunConfig(_Section):
             raise ValueError("bonds: not supported in lab tests yet (run the bonded specimen with [[stages]])")
         if self.contact.tangential == "none" and self.contact.rolling == "none":
             raise ValueError("bonds: need rotation (a bond carries shear and moments): set contact.tangential or contact.rolling")
-        if "energy" in self.record.fields:
-            if "fields" in self.record.model_fields_set:
-                raise ValueError("record.fields: 'energy' is not booked with bonds yet (the bond springs are not in the "
-                                 "energy ledger); list the fields without it")
-            # the default fields without 'energy' (a copy: the sections are frozen)
-            return self.model_copy(update={"record": self.record.model_copy(update={"fields": [f for f in self.record.fields if f != "energy"]})})
         return self
 
     @model_validator(mode="after")
     def _energy(self):
-        """'energy' (a default field) only where the ledger books the scene: core laws, no periodic cell, no lab."""
+        """'energy' (a default field) only where the ledger books the scene: core laws, no bonds, no periodic cell,
+        no lab; refused where listed, else dropped from the default fields."""
         if "energy" not in self.record.fields or self.lab is not None:
             return self
         c = self.contact
-        why = ("the contact model (the energy ledger books only Hertz/linear normal and Mindlin/linear tangential laws)"
+        why = ("with bonds yet (the bond springs are not in the energy ledger)" if self.bonds is not None else
+               "for the contact model (the energy ledger books only Hertz/linear normal and Mindlin/linear tangential laws)"
                if c.rolling != "none" or c.normal == "thornton" or c.tangential == "mindlin_deresiewicz" else
-               "a periodic cell (its work is not booked)" if getattr(self.particles, "periodic", False) else None)
+               "for a periodic cell (its work is not booked)" if getattr(self.particles, "periodic", False) else None)
         if why is None:
             return self
         if "fields" in self.record.model_fields_set:
-            raise ValueError(f"record.fields: 'energy' is not booked for {why}; list the fields without it")
+            raise ValueError(f"record.fields: 'energy' is not booked {why}; list the fields without it")
+        # the default fields without 'energy' (a copy: the sections are frozen)
         return self.model_copy(update={"record": self.record.model_copy(update={"fields": [f for f in self.record.fields if f != "energy"]})})
 
     @model_validator(mode="after")

@@ -22,7 +22,7 @@ from jax import Array
 
 from . import compensated
 from ._pytree import pytree_dataclass
-from ._validate import require, require_finite
+from ._validate import indices, require, require_finite
 from .cell import Cell
 from .materials import Materials
 from .quaternion import angle
@@ -85,8 +85,7 @@ class Planes:
             raise ValueError(f"Planes.velocity must have shape {point.shape[1:]} (all planes) or {point.shape} (one each); got {velocity.shape}")
         velocity = jnp.broadcast_to(velocity, point.shape)
         require_finite("Planes.velocity", velocity)
-        if not np.all(np.mod(np.asarray(material), 1) == 0):
-            raise ValueError(f"Planes.material must be integer indices into the Materials table; got {np.asarray(material).tolist()!r}")
+        indices("Planes.material", material)
         material = jnp.broadcast_to(jnp.asarray(material, dtype=jnp.int32), point.shape[:1])
         require("Planes.material", material, lambda m: m >= 0, "an index >= 0 into the Materials table")
         return cls(point, normal, velocity, material)
@@ -202,8 +201,7 @@ class State:
             raise ValueError(f"position must have shape (N, 2) or (N, 3); got {position.shape}")
         n, dim = position.shape
         radius = _per_particle("radius", radius, n, (), float)
-        if not np.all(np.mod(np.asarray(material), 1) == 0):
-            raise ValueError(f"material must be integer indices into the Materials table; got {np.asarray(material).tolist()!r}")
+        indices("material", material)
         material = _per_particle("material", material, n, (), jnp.int32)
         require("material", material, lambda m: (m >= 0) & (m < materials.count), f"an index in [0, {materials.count})")
         if walls is not None:
