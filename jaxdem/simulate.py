@@ -385,9 +385,8 @@ def _pair_alarm(state: State, dt):
     def alarm(i, j, out):
         deep = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[i], r[j])
         unstable = jnp.zeros_like(deep)
-        if state.clumps is None:
-            m_eff = 1.0 / jnp.maximum(inverse_mass[i] + inverse_mass[j], 1e-300)
-            unstable = dt * dt * out.normal_stiffness > 4.0 * m_eff
+        if state.clumps is None:  # dt^2 k > 4 m*, written without a divide: m* = 1 / (1/m_i + 1/m_j)
+            unstable = dt * dt * out.normal_stiffness * (inverse_mass[i] + inverse_mass[j]) > 4.0
         code = jnp.where(jnp.any(deep), EXCESSIVE_OVERLAP, 0) | jnp.where(jnp.any(unstable), UNSTABLE_STEP, 0)
         return code.astype(jnp.int32), jnp.min(jnp.where(deep | unstable, i, state.count)).astype(jnp.int32)
 
@@ -415,8 +414,7 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
         too_deep = jnp.any(inter.particle.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[:, None], r[j]), axis=-1)
         unstable = jnp.zeros(state.count, bool)
         if state.clumps is None:
-            m_eff = 1.0 / jnp.maximum(inverse_mass[:, None] + inverse_mass[j], 1e-300)
-            unstable = jnp.any(dt * dt * inter.particle.normal_stiffness > 4.0 * m_eff, axis=-1)
+            unstable = jnp.any(dt * dt * inter.particle.normal_stiffness * (inverse_mass[:, None] + inverse_mass[j]) > 4.0, axis=-1)
     else:  # the same checks once per listed pair (the pair's lower index is reported), reduced as they were evaluated
         code, first_pair = inter.pair_alarm  # advance() passes _pair_alarm to interactions()
         deep_pairs, unstable_pairs = (code & EXCESSIVE_OVERLAP) != 0, (code & UNSTABLE_STEP) != 0
@@ -427,14 +425,13 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
         deep_wall = out.overlap > MAX_OVERLAP_RATIO * r[p0]
         unstable_wall = jnp.zeros_like(deep_wall)
         if state.clumps is None:
-            unstable_wall = dt * dt * out.normal_stiffness > 4.0 / jnp.maximum(inverse_mass[p0], 1e-300)
+            unstable_wall = dt * dt * out.normal_stiffness * inverse_mass[p0] > 4.0
         first_pair = jnp.minimum(first_pair, jnp.min(jnp.where(deep_wall | unstable_wall, p, state.count)))
         deep_pairs, unstable_pairs = deep_pairs | jnp.any(deep_wall), unstable_pairs | jnp.any(unstable_wall)
     elif inter.wall is not None:
         too_deep = too_deep | jnp.any(inter.wall.overlap > MAX_OVERLAP_RATIO * r[:, None], axis=-1)
         if state.clumps is None:
-            m_wall = 1.0 / jnp.maximum(inverse_mass, 1e-300)
-            unstable = unstable | jnp.any(dt * dt * inter.wall.normal_stiffness > 4.0 * m_wall[:, None], axis=-1)
+            unstable = unstable | jnp.any(dt * dt * inter.wall.normal_stiffness * inverse_mass[:, None] > 4.0, axis=-1)
     spin = state.angular_velocity.reshape(state.count, -1)
     spinning = jnp.zeros(state.count, bool)
     if spin.shape[1]:  # written out: a reduction over a short last axis is slow on XLA:CPU

@@ -127,9 +127,10 @@ def sphere_sphere(dx, dv, wi, wj, ri, rj, mi, mj, valid, rotation: bool = True, 
     """
     valid = valid & (dot(dx, dx) > 0)
     dist = _safe_norm(dx, valid)
-    n = dx / dist[..., None]
+    inverse = 1.0 / dist  # one reciprocal for n and the arm (a float64 divide costs ~10 multiplies)
+    n = dx * inverse[..., None]
     overlap = ri + rj - dist
-    arm_i = (dist**2 + ri**2 - rj**2) / (2 * dist)
+    arm_i = (dist**2 + ri**2 - rj**2) * (0.5 * inverse)
     v = dv
     spin = None
     if rotation:

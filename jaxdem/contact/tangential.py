@@ -106,9 +106,13 @@ def rotate_into_plane(x: Array, n: Array) -> Array:
     The stretch is capped at :data:`MAX_ROTATION_STRETCH` (a vector nearly
     parallel to the new normal is not blown up).
     """
-    length = _norm(x)
+    # |x| / |x projected| with one square root; the floor of the squares is sqrt(tiny), not tiny, so that the
+    # reverse pass's 1 / floor stays finite (as in _shrink)
+    floor = jnp.sqrt(_tiny(x))
+    length2 = jnp.maximum(dot(x, x), floor)
     x = tangent_part(x, n)
-    return x * jnp.minimum(length / _norm(x), MAX_ROTATION_STRETCH)[..., None]
+    stretch2 = jnp.minimum(length2 / jnp.maximum(dot(x, x), floor), MAX_ROTATION_STRETCH**2)
+    return x * jnp.sqrt(stretch2)[..., None]
 
 
 #: the tangential conventions (module doc): jaxdem's, and LIGGGHTS' ``tangential history``
