@@ -370,6 +370,47 @@ def _account(system: System, ledger: Ledger, state: State, nbrs, inter: Interact
     )
 
 
+def _inverse_masses(state: State) -> tuple[Array, Array]:
+    """1/m and 1/I per particle, zero for a driven particle (its motion is prescribed: an infinite mass)."""
+    return jnp.where(state.driven, 0.0, 1.0 / state.mass), jnp.where(state.driven, 0.0, 1.0 / state.inertia)
+
+
+def _unstable(dt, k, gamma, w) -> Array:
+    """Whether dt exceeds the critical step of a spring k with a dashpot gamma on a mass 1/w.
+
+    The central-difference limit with a dashpot, dt_crit = (2 / omega) (sqrt(1 + zeta^2) - zeta),
+    omega^2 = k w, zeta = gamma sqrt(w / k) / 2 (O'Sullivan 2011 §2.4; what :func:`jaxdem.timestep.stable_step`
+    takes at the reference overlap), is dt w (dt k + 2 gamma) > 4 squared out: no root and no divide per pair.
+    ``gamma`` None: no dashpot.
+    """
+    return dt * w * (dt * k + _twice(gamma)) > 4.0
+
+
+def _sticking_unstable(dt, out, r_i, r_j, w_i, w_j, j_i, j_j) -> Array:
+    """:func:`_unstable` for a contact's sticking tangential spring and its dashpot (``out``: a ContactOutput).
+
+    The spring moves both centres and turns both particles about their contact arms
+    a_i = (d^2 + R_i^2 - R_j^2) / (2 d), d = R_i + R_j - delta (a_j likewise), so
+    1/m_t = w_i + w_j + a_i^2 j_i + a_j^2 j_j (w = 1/m, j = 1/I: zero for a driven particle), written
+    times (2 d)^2, without a divide. k_t and gamma_t are zero where the contact slides or is open.
+    """
+    d = r_i + r_j - out.overlap
+    four_d2 = 4.0 * d * d
+    moment = (d * d + r_i * r_i - r_j * r_j) ** 2 * j_i + (d * d + r_j * r_j - r_i * r_i) ** 2 * j_j  # (2 d a)^2 / I summed
+    return dt * ((w_i + w_j) * four_d2 + moment) * (dt * out.tangential_stiffness + _twice(out.tangential_dashpot)) > 4.0 * four_d2
+
+
+def _twice(gamma):
+    """2 gamma, or 0 without a dashpot (None)."""
+    return 0.0 if gamma is None else 2.0 * gamma
+
+
+def _sticking_unstable_on_wall(dt, out, r, w, j) -> Array:
+    """:func:`_sticking_unstable` for a particle on a rigid wall: arm R - delta, 1/m_t = 1/m + (R - delta)^2 / I."""
+    arm = r - out.overlap
+    return _unstable(dt, out.tangential_stiffness, out.tangential_dashpot, w + arm * arm * j)
+
+
 def _pair_alarm(state: State, dt):
     """The per-pair checks of :func:`_errors` as ``alarm(i, j, output) -> (code, first)``, two int32 scalars:
     the error bits (an overlap deeper than MAX_OVERLAP_RATIO of the smaller radius, a contact stiffness that
@@ -379,14 +420,19 @@ def _pair_alarm(state: State, dt):
     blocked table's loop stacks none of the per-pair arrays it reads. Padding pairs are inactive: zero
     overlap and stiffness.
     """
-    r = state.radius
-    inverse_mass = jnp.where(state.driven, 0.0, 1.0 / state.mass)
+    inverse_mass, inverse_inertia = _inverse_masses(state)
 
     def alarm(i, j, out):
-        deep = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[i], r[j])
+        sticking = out.tangential_stiffness is not None and state.clumps is None
+        # one gather of each particle's (R, 1/m[, 1/I]) rows
+        props = jnp.stack([state.radius, inverse_mass] + ([inverse_inertia] if sticking else []), axis=-1)
+        p_i, p_j = props[i], props[j]
+        deep = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(p_i[:, 0], p_j[:, 0])
         unstable = jnp.zeros_like(deep)
-        if state.clumps is None:  # dt^2 k > 4 m*, written without a divide: m* = 1 / (1/m_i + 1/m_j)
-            unstable = dt * dt * out.normal_stiffness * (inverse_mass[i] + inverse_mass[j]) > 4.0
+        if state.clumps is None:  # on m* = 1 / (1/m_i + 1/m_j)
+            unstable = _unstable(dt, out.normal_stiffness, out.normal_dashpot, p_i[:, 1] + p_j[:, 1])
+        if sticking:
+            unstable = unstable | _sticking_unstable(dt, out, p_i[:, 0], p_j[:, 0], p_i[:, 1], p_j[:, 1], p_i[:, 2], p_j[:, 2])
         code = jnp.where(jnp.any(deep), EXCESSIVE_OVERLAP, 0) | jnp.where(jnp.any(unstable), UNSTABLE_STEP, 0)
         return code.astype(jnp.int32), jnp.min(jnp.where(deep | unstable, i, state.count)).astype(jnp.int32)
 
@@ -406,7 +452,7 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     finite = jnp.all(jnp.isfinite(state.position), axis=-1) & jnp.all(jnp.isfinite(state.velocity), axis=-1)
     finite = finite & jnp.all(jnp.isfinite(state.angular_velocity.reshape(state.count, -1)), axis=-1)
     r = state.radius
-    inverse_mass = jnp.where(state.driven, 0.0, 1.0 / state.mass)
+    inverse_mass, inverse_inertia = _inverse_masses(state)
     first_pair = jnp.asarray(state.count)  # with a pair table: the lower particle of the first failing pair (N: none)
     deep_pairs = unstable_pairs = jnp.array(False)
     if inter.pairs is None:
@@ -414,7 +460,12 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
         too_deep = jnp.any(inter.particle.overlap > MAX_OVERLAP_RATIO * jnp.minimum(r[:, None], r[j]), axis=-1)
         unstable = jnp.zeros(state.count, bool)
         if state.clumps is None:
-            unstable = jnp.any(dt * dt * inter.particle.normal_stiffness * (inverse_mass[:, None] + inverse_mass[j]) > 4.0, axis=-1)
+            out = inter.particle
+            unstable = _unstable(dt, out.normal_stiffness, out.normal_dashpot, inverse_mass[:, None] + inverse_mass[j])
+            if out.tangential_stiffness is not None:
+                unstable = unstable | _sticking_unstable(dt, out, r[:, None], r[j], inverse_mass[:, None], inverse_mass[j], inverse_inertia[:, None],
+                                                         inverse_inertia[j])
+            unstable = jnp.any(unstable, axis=-1)
     else:  # the same checks once per listed pair (the pair's lower index is reported), reduced as they were evaluated
         code, first_pair = inter.pair_alarm  # advance() passes _pair_alarm to interactions()
         deep_pairs, unstable_pairs = (code & EXCESSIVE_OVERLAP) != 0, (code & UNSTABLE_STEP) != 0
@@ -425,13 +476,17 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
         deep_wall = out.overlap > MAX_OVERLAP_RATIO * r[p0]
         unstable_wall = jnp.zeros_like(deep_wall)
         if state.clumps is None:
-            unstable_wall = dt * dt * out.normal_stiffness * inverse_mass[p0] > 4.0
+            unstable_wall = _unstable(dt, out.normal_stiffness, out.normal_dashpot, inverse_mass[p0])
+            if out.tangential_stiffness is not None:
+                unstable_wall = unstable_wall | _sticking_unstable_on_wall(dt, out, r[p0], inverse_mass[p0], inverse_inertia[p0])
         first_pair = jnp.minimum(first_pair, jnp.min(jnp.where(deep_wall | unstable_wall, p, state.count)))
         deep_pairs, unstable_pairs = deep_pairs | jnp.any(deep_wall), unstable_pairs | jnp.any(unstable_wall)
     elif inter.wall is not None:
         too_deep = too_deep | jnp.any(inter.wall.overlap > MAX_OVERLAP_RATIO * r[:, None], axis=-1)
         if state.clumps is None:
-            unstable = unstable | jnp.any(dt * dt * inter.wall.normal_stiffness * inverse_mass[:, None] > 4.0, axis=-1)
+            unstable = unstable | jnp.any(_unstable(dt, inter.wall.normal_stiffness, inter.wall.normal_dashpot, inverse_mass[:, None]), axis=-1)
+            if inter.wall.tangential_stiffness is not None:
+                unstable = unstable | jnp.any(_sticking_unstable_on_wall(dt, inter.wall, r[:, None], inverse_mass[:, None], inverse_inertia[:, None]), axis=-1)
     spin = state.angular_velocity.reshape(state.count, -1)
     spinning = jnp.zeros(state.count, bool)
     if spin.shape[1]:  # written out: a reduction over a short last axis is slow on XLA:CPU

@@ -2,6 +2,7 @@
 
 import logging
 
+import jax
 import jax.numpy as jnp
 import numpy as np
 import pytest
@@ -105,11 +106,17 @@ def _resting_sphere(model, k, spin=0.0, slip=0.0):
 
 
 def _spin_growth(system, state, dt, scale):
-    """Largest |spin| over 400 steps (every step: an unstable mode alternates in sign), over ``scale``."""
+    """Largest |spin| over 400 steps (every step: an unstable mode alternates in sign), over ``scale``, and the
+    error bits the steps set (a rollout, which does not stop at them: the growth is measured past the alarm)."""
     system = system.replace(dt=jnp.asarray(dt))
     sim = jd.init(system, state, jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=True), check=False)
-    _, traj = jd.run(system, sim, 400, record_every=1, record=("angular_velocity",))
-    return float(np.abs(traj["angular_velocity"][:, 0, 1]).max() / scale)
+
+    def body(s, _):
+        s = jd.step(system, s)
+        return s, s.state.angular_velocity[0, 1]
+
+    end, spin = jax.lax.scan(body, sim, None, length=400)
+    return float(np.nanmax(np.abs(np.asarray(spin))) / scale), int(end.error)
 
 
 @pytest.mark.parametrize("spring", ["tangential", "rolling"])
@@ -129,8 +136,12 @@ def test_the_stable_limit_includes_the_tangential_and_rolling_springs(spring):
     limit = jd.stable_step(system, state)
     np.testing.assert_allclose(limit, expected, rtol=1e-12)
     assert limit < 0.6 * float(jd.critical_step(m, k))  # below the normal spring's limit
-    assert _spin_growth(system, state, 0.95 * limit, 0.1) < 1.5
-    assert _spin_growth(system, state, 1.05 * limit, 0.1) > 5
+    growth, code = _spin_growth(system, state, 0.95 * limit, 0.1)
+    assert growth < 1.5 and code == 0
+    growth, code = _spin_growth(system, state, 1.05 * limit, 0.1)
+    assert growth > 5
+    if spring == "tangential":  # the runner's alarm counts the sticking spring (arm R - delta: its limit is a little higher)
+        assert code & jd.errors.UNSTABLE_STEP
     with pytest.raises(ValueError, match=type(model.laws[-1]).__name__ + r": 2 sqrt"):
         jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
 
@@ -166,13 +177,75 @@ def test_the_stable_limit_includes_the_mindlin_spring(restitution):
     exact = crit(1.0 / (1.0 / m + (r - delta) ** 2 / inertia))
     assert limit < exact < 0.7 * float(jd.critical_step(m, 2.0 * float(pm.young) * np.sqrt(r * delta)))  # below the normal limit
     scale = 1e-4 / r  # the spin a rolling sphere at the kick speed would have
-    assert _spin_growth(system, state, 0.95 * exact, scale) < 1.5
-    try:
-        assert _spin_growth(system, state, 1.05 * exact, scale) > 5
-    except jd.SimulationError as err:  # the runaway-spin check stops the growing mode
-        assert "runaway spin" in str(err)
+    growth, code = _spin_growth(system, state, 0.95 * exact, scale)
+    assert growth < 1.5 and code == 0
+    growth, code = _spin_growth(system, state, 1.05 * exact, scale)
+    assert growth > 5
+    assert code & jd.errors.UNSTABLE_STEP  # the runner's alarm counts the sticking spring and its dashpot
     with pytest.raises(ValueError, match=r"Mindlin: 2 sqrt\(m_t/k_t\)"):
         jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
+
+
+def _pressed(geometry, friction, slip, restitution=1.0):
+    """Hertz-Mindlin contact(s) held at delta = 0.1 R by applied forces, with a tangential speed ``slip``: a sphere
+    on a floor, or two spheres pressed together (arms R - delta / 2). Returns the system, the state and the
+    sticking spring's exact limit 2 sqrt(m_t / k_t)(sqrt(1 + zeta_t^2) - zeta_t), its dashpot
+    gamma_t = 2 sqrt(5/6) |beta| sqrt(k_t m*) at zeta_t = gamma_t / (2 sqrt(k_t m_t)), and the normal spring's."""
+    mats = _mats(friction=friction, restitution=restitution)
+    r, delta = 1e-3, 1e-4
+    pm = mats.pair(0, 0)
+    if geometry == "wall":
+        state = jd.State.create([[0.0, 0.0, r - delta]], r, mats, walls=jd.Planes.create([0, 0, 0], [0, 0, 1]))
+        r_eff, arm, bodies, axis = r, r - delta, 1, 2
+    else:
+        state = jd.State.create([[0.0, 0.0, 0.0], [2 * r - delta, 0.0, 0.0]], r, mats)
+        r_eff, arm, bodies, axis = r / 2, r - delta / 2, 2, 0
+    load = 4.0 / 3.0 * float(pm.young) * np.sqrt(r_eff) * delta**1.5
+    force = np.zeros((bodies, 3))
+    force[0, axis] = -load if geometry == "wall" else load  # onto the floor, or towards the other sphere
+    if bodies == 2:
+        force[1, axis] = -load
+    velocity = np.zeros((bodies, 3))
+    velocity[0, 1] = slip
+    state = state.replace(velocity=jnp.asarray(velocity))
+    system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), mats, jnp.asarray(1e-6), applied_force=jnp.asarray(force))
+    m, inertia = float(state.mass[0]), float(state.inertia[0])
+    m_eff, m_t = m / bodies, 1.0 / (bodies * (1.0 / m + arm**2 / inertia))
+    k_t, k_n = 8.0 * float(pm.shear) * np.sqrt(r_eff * delta), 2.0 * float(pm.young) * np.sqrt(r_eff * delta)
+    beta = abs(np.log(restitution)) / np.sqrt(np.log(restitution) ** 2 + np.pi**2)
+    zeta_t = 2 * np.sqrt(5 / 6) * beta * np.sqrt(k_t * m_eff) / (2 * np.sqrt(k_t * m_t))
+    zeta_n = np.sqrt(5 / 6) * beta  # Hertz: gamma_n = 2 sqrt(5/6) |beta| sqrt(k_n m*)
+    return system, state, float(jd.critical_step(m_t, k_t, zeta_t)), float(jd.critical_step(m_eff, k_n, zeta_n))
+
+
+@pytest.mark.parametrize("geometry,search,restitution", [("wall", "cells", 1.0), ("pair", "cells", 1.0), ("wall", "brute", 1.0),
+                                                           ("pair", "brute", 1.0), ("wall", "cells", 0.5), ("pair", "cells", 0.5)])
+def test_the_runner_stops_a_sticking_spring_above_its_critical_step(geometry, search, restitution):
+    """The runtime stable-step alarm counts the sticking tangential spring and its dashpot, not only the normal
+    spring: a Mindlin contact held at delta = 0.1 R, sticking, runs at 0.99 of its spring's exact limit
+    (2/omega)(sqrt(1+zeta_t^2)-zeta_t) (1/m_t with both centres and both spins, arms from the overlap) and is
+    stopped with UNSTABLE_STEP, naming the particle, at 1.01 (the normal spring is still below its own limit
+    there). The same contact sliding (mu = 0.01, a slip of 10 m/s: friction would take ~200 steps to bring the
+    sphere to rolling, when it sticks) has no tangential spring to go unstable and runs.
+    Pair table and per-slot paths, pair and wall, without and with dashpots."""
+    system, state, limit, normal_limit = _pressed(geometry, 10.0, 1e-4, restitution)
+    assert 1.01 * limit < 0.75 * normal_limit
+
+    def run(system, state, dt):
+        system = system.replace(dt=jnp.asarray(dt))
+        search_ = jd.NeighbourSearch.for_particles(state.position, state.radius, brute_force=search == "brute")
+        sim = jd.init(system, state, search_, check=False)
+        assert (getattr(sim.neighbours, "pairs", None) is None) == (search == "brute")  # per-slot path, or the pair and wall tables
+        return jd.run(system, sim, 40, record_every=1, record=("velocity",))
+
+    _, traj = run(system, state, 0.99 * limit)
+    assert np.all(np.isfinite(traj["velocity"]))
+    with pytest.raises(jd.SimulationError) as err:
+        run(system, state, 1.01 * limit)
+    assert err.value.code & jd.errors.UNSTABLE_STEP and err.value.step == 1 and err.value.particle == 0
+    sliding, state_s, *_ = _pressed(geometry, 0.01, 10.0, restitution)
+    _, traj = run(sliding, state_s, 1.01 * limit)
+    assert traj["velocity"][-1, 0, 1] > 8.0  # still sliding (it would roll at ~ 5/7 of 10 m/s)
 
 
 @pytest.mark.parametrize("damping", [0.3, 0.5])
@@ -186,8 +259,8 @@ def test_the_rolling_limit_counts_its_dashpot_on_the_spin_mode(damping):
     inertia, zeta = float(state.inertia[0]), damping * np.sqrt(3.5)
     limit = jd.stable_step(system, state)
     np.testing.assert_allclose(limit, 2 * np.sqrt(inertia / (4.0 * k * 1e-3**2)) * (np.sqrt(1 + zeta**2) - zeta), rtol=1e-12)
-    assert _spin_growth(system, state, 0.95 * limit, 0.1) < 1.5
-    assert _spin_growth(system, state, 1.15 * limit, 0.1) > 5
+    assert _spin_growth(system, state, 0.95 * limit, 0.1)[0] < 1.5
+    assert _spin_growth(system, state, 1.15 * limit, 0.1)[0] > 5
 
 
 def test_the_stable_limit_includes_the_bond_springs():

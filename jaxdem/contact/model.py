@@ -53,6 +53,13 @@ class ContactOutput(NamedTuple):
     tangential_spring_force: Array  # (dim,) spring part of the tangential force on i [N]
     normal_stiffness: Array  # () tangent normal stiffness dF_n/d(delta), zero when not in contact [N/m]
     rolling_torque: Array | None = None  # (rot,) rolling + twisting part of ``torque`` (None without a rolling law)
+    #: () the tangential spring's stiffness where it sticks, 0 where it slides or the contact is open [N/m]
+    #: (:attr:`jaxdem.contact.tangential.TangentialForce.stiffness`; None without friction or for a law without one)
+    tangential_stiffness: Array | None = None
+    #: () the dashpot coefficients [N s/m], zero off contact (tangential: zero where the spring slides); with the
+    #: stiffnesses they set the runner's stable-step alarm dt (dt k + 2 gamma) / m > 4 (book §2.4). None: no dashpot
+    normal_dashpot: Array | None = None
+    tangential_dashpot: Array | None = None
 
 
 @pytree_dataclass
@@ -142,15 +149,17 @@ class ContactModel:
         zero = jnp.zeros_like(fn.total)
         overlap = jnp.where(c.active, c.overlap, zero)
         stiffness = jnp.where(c.active, fn.stiffness, zero)
+        dashpot = None if fn.dashpot is None else jnp.where(c.active, fn.dashpot, zero)
         if self.tangential is None:
             torque = jnp.zeros(force.shape[:-1] + (0,), force.dtype)
             zeros = jnp.zeros_like(force)
-            return ContactOutput(force, torque, history, overlap, fn.total, fn.energy, zero, normal_damping, zeros, zeros, stiffness)
+            return ContactOutput(force, torque, history, overlap, fn.total, fn.energy, zero, normal_damping, zeros, zeros, stiffness,
+                                 normal_dashpot=dashpot)
         ft = self.tangential(c, mat, fn, history, dt)
         torque = c.arm[..., None] * cross(c.normal, ft.force)
         return ContactOutput(
             force + ft.force, torque, ft.history, overlap, fn.total, fn.energy, ft.energy, normal_damping, ft.damping_force, ft.spring_force,
-            stiffness,
+            stiffness, tangential_stiffness=ft.stiffness, normal_dashpot=dashpot, tangential_dashpot=ft.dashpot,
         )
 
     def _extended(self, c: Contact, mat: PairMaterial, history: Array, dt) -> ContactOutput:
@@ -163,11 +172,12 @@ class ContactModel:
         zeros = jnp.zeros_like(force)
         overlap = jnp.where(c.active, c.overlap, zero)
         stiffness = jnp.where(c.active, fn.stiffness, zero)
+        dashpot = None if fn.dashpot is None else jnp.where(c.active, fn.dashpot, zero)
         torque = jnp.zeros(force.shape[:-1] + ((1 if dim == 2 else 3) if self.needs_rotation else 0,), force.dtype)
-        ft_energy, ft_damp, ft_spring = zero, zeros, zeros
+        ft_energy, ft_damp, ft_spring, ft_stiffness, ft_dashpot = zero, zeros, zeros, None, None
         if self.tangential is not None:
             ft = self.tangential(c, mat, fn, h_t, dt)
-            h_t, ft_energy, ft_damp, ft_spring = ft.history, ft.energy, ft.damping_force, ft.spring_force
+            h_t, ft_energy, ft_damp, ft_spring, ft_stiffness, ft_dashpot = ft.history, ft.energy, ft.damping_force, ft.spring_force, ft.stiffness, ft.dashpot
             force = force + ft.force
             torque = torque + c.arm[..., None] * cross(c.normal, ft.force)
         rolling_torque = None
@@ -179,4 +189,5 @@ class ContactModel:
         history = jnp.concatenate([h_t, h_n, h_r], axis=-1)
         return ContactOutput(
             force, torque, history, overlap, fn.total, fn.energy, ft_energy, normal_damping, ft_damp, ft_spring, stiffness, rolling_torque,
+            ft_stiffness, dashpot, ft_dashpot,
         )

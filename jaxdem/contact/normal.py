@@ -32,6 +32,7 @@ class NormalForce(NamedTuple):
     total: Array  # () spring + dashpot, after the end-of-contact rule [N]
     energy: Array  # () elastic energy stored in the spring [J]
     stiffness: Array  # () tangent stiffness dF_el/d(delta) [N/m]
+    dashpot: Array | None = None  # () the dashpot coefficient gamma_n, d(F_total - F_el)/d(d delta/dt) [N s/m]; None: none
 
 
 def damping_ratio(restitution: Array) -> Array:
@@ -43,14 +44,14 @@ def damping_ratio(restitution: Array) -> Array:
     return -log_e / jnp.sqrt(jnp.pi**2 + log_e**2)
 
 
-def _finish(elastic, damping, energy, stiffness, active, clip: bool) -> NormalForce:
+def _finish(elastic, damping, energy, stiffness, active, clip: bool, dashpot=None) -> NormalForce:
     total = elastic + damping
     if clip:
         total = jnp.maximum(total, 0.0)
     zero = jnp.zeros_like(total)
     # the stiffness is left unmasked (finite everywhere) so that laws built on it
     # keep finite gradients off contact; every force and energy is masked.
-    return NormalForce(jnp.where(active, elastic, zero), jnp.where(active, total, zero), jnp.where(active, energy, zero), stiffness)
+    return NormalForce(jnp.where(active, elastic, zero), jnp.where(active, total, zero), jnp.where(active, energy, zero), stiffness, dashpot)
 
 
 @pytree_dataclass
@@ -85,7 +86,7 @@ class LinearSpringDashpot:
         delta = jnp.maximum(c.overlap, 0.0)
         rate = dot(c.velocity, c.normal)
         gamma = 2.0 * damping_ratio(mat.restitution) * jnp.sqrt(k * c.mass)
-        return _finish(k * delta, gamma * rate, 0.5 * k * delta**2, k * jnp.ones_like(delta), c.active, self.clip_tensile)
+        return _finish(k * delta, gamma * rate, 0.5 * k * delta**2, k * jnp.ones_like(delta), c.active, self.clip_tensile, gamma)
 
 
 @pytree_dataclass
@@ -128,7 +129,7 @@ class Hertz:
         rate = dot(c.velocity, c.normal)
         elastic = (2.0 / 3.0) * s_n * delta
         energy = (4.0 / 15.0) * s_n * delta**2
-        return _finish(elastic, gamma * rate, energy, s_n, c.active, self.clip_tensile)
+        return _finish(elastic, gamma * rate, energy, s_n, c.active, self.clip_tensile, gamma)
 
 
 def _hertz(young, radius, delta):

@@ -64,6 +64,10 @@ class TangentialForce(NamedTuple):
     energy: Array  # () elastic energy of the tangential spring, k_t |xi|^2 / 2 [J]
     spring_force: Array  # (dim,) spring part of ``force`` [N]
     damping_force: Array  # (dim,) dashpot part of ``force`` [N]
+    #: () k_t where the spring sticks (its tangent stiffness), 0 where the contact slides or is open [N/m]; read by
+    #: the runner's stable-step alarm. ``None``: a law that does not give one (Mindlin-Deresiewicz: no alarm).
+    stiffness: Array | None = None
+    dashpot: Array | None = None  # () gamma_t where the spring sticks (the dashpot acts), 0 elsewhere [N s/m]
 
 
 def _tiny(x: Array):
@@ -143,13 +147,19 @@ def spring_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction: A
     f_damp = jnp.where(sliding[..., None], 0.0, -gamma_t[..., None] * v_t)
     # the dashpot may not push the total past the Coulomb limit either; the
     # history stays the spring part of the force actually applied
-    cap = _shrink(limit, _norm(f_spring + f_damp))[..., None]
+    cap = _shrink(limit, _norm(f_spring + f_damp))
+    sticking = ~sliding & (cap >= 1.0)
+    cap = cap[..., None]
     f_spring, f_damp, xi = f_spring * cap, f_damp * cap, xi * cap
-    return _on_contact(c, xi, k_t, f_spring, f_damp)
+    return _on_contact(c, xi, k_t, f_spring, f_damp, sticking, gamma_t)
 
 
-def _on_contact(c: Contact, xi: Array, k_t: Array, f_spring: Array, f_damp: Array) -> TangentialForce:
-    """The step's outputs where the contact is active, zero elsewhere (the history is dropped as it opens)."""
+def _on_contact(c: Contact, xi: Array, k_t: Array, f_spring: Array, f_damp: Array, sticking: Array, gamma_t: Array) -> TangentialForce:
+    """The step's outputs where the contact is active, zero elsewhere (the history is dropped as it opens).
+
+    ``sticking``: where the spring holds (neither the slider nor the cap acted), so that k_t is the contact's
+    tangent stiffness and the dashpot gamma_t acts.
+    """
     active = c.active[..., None]
     zero = jnp.zeros_like(xi)
     return TangentialForce(
@@ -158,6 +168,8 @@ def _on_contact(c: Contact, xi: Array, k_t: Array, f_spring: Array, f_damp: Arra
         jnp.where(c.active, 0.5 * k_t * dot(xi, xi), 0.0),
         jnp.where(active, f_spring, zero),
         jnp.where(active, f_damp, zero),
+        jnp.where(c.active & sticking, k_t, 0.0),
+        jnp.where(c.active & sticking, gamma_t, 0.0),
     )
 
 
@@ -249,7 +261,7 @@ def _liggghts_slider(c: Contact, xi: Array, k_t: Array, gamma_t: Array, friction
     xi = xi * slip[..., None]
     f_spring = -k_t[..., None] * xi
     f_damp = jnp.where((slip < 1.0)[..., None], 0.0, -gamma_t[..., None] * v_t)
-    return _on_contact(c, xi, k_t, f_spring, f_damp)
+    return _on_contact(c, xi, k_t, f_spring, f_damp, slip >= 1.0, gamma_t)
 
 
 def _check_convention(owner: str, convention: str) -> None:
