@@ -421,11 +421,12 @@ def _pair_alarm(state: State, dt):
     overlap and stiffness.
     """
     inverse_mass, inverse_inertia = _inverse_masses(state)
+    # one gather of each pair side's (R, 1/m[, 1/I]) row; XLA drops the table the model does not read
+    rows = jnp.stack([state.radius, inverse_mass], axis=-1), jnp.stack([state.radius, inverse_mass, inverse_inertia], axis=-1)
 
     def alarm(i, j, out):
         sticking = out.tangential_stiffness is not None and state.clumps is None
-        # one gather of each particle's (R, 1/m[, 1/I]) rows
-        props = jnp.stack([state.radius, inverse_mass] + ([inverse_inertia] if sticking else []), axis=-1)
+        props = rows[sticking]
         p_i, p_j = props[i], props[j]
         deep = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(p_i[:, 0], p_j[:, 0])
         unstable = jnp.zeros_like(deep)
@@ -443,11 +444,10 @@ def _errors(state: State, nbrs, inter: Interactions, dt) -> tuple[Array, Array]:
     """This step's error bits, and the first particle that set one of them (-1: none).
 
     Per particle: non-finite position or velocity; an overlap deeper than
-    MAX_OVERLAP_RATIO of the smaller radius; a contact whose tangent normal
-    stiffness k puts dt above its critical step, dt > 2 sqrt(m*/k) (book §2.4;
-    m* with driven particles and walls as infinite masses; not checked for clump
-    members, whose body is heavier than the sphere); a spin that turns the
-    particle more than MAX_ROTATION_PER_STEP per step.
+    MAX_OVERLAP_RATIO of the smaller radius; a contact whose normal spring or sticking tangential spring, with
+    its dashpot, puts dt above its critical step, dt w (dt k + 2 gamma) > 4 (:func:`_unstable`, book §2.4;
+    w = 1/m* or 1/m_t with driven particles and walls as infinite masses; not checked for clump members, whose
+    body is heavier than the sphere); a spin that turns the particle more than MAX_ROTATION_PER_STEP per step.
     """
     finite = jnp.all(jnp.isfinite(state.position), axis=-1) & jnp.all(jnp.isfinite(state.velocity), axis=-1)
     finite = finite & jnp.all(jnp.isfinite(state.angular_velocity.reshape(state.count, -1)), axis=-1)

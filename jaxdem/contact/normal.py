@@ -32,7 +32,7 @@ class NormalForce(NamedTuple):
     total: Array  # () spring + dashpot, after the end-of-contact rule [N]
     energy: Array  # () elastic energy stored in the spring [J]
     stiffness: Array  # () tangent stiffness dF_el/d(delta) [N/m]
-    dashpot: Array | None = None  # () the dashpot coefficient gamma_n, d(F_total - F_el)/d(d delta/dt) [N s/m]; None: none
+    dashpot: Array | None = None  # () the dashpot's coefficient gamma_n (F_total = F_el + gamma_n d(delta)/dt before the end-of-contact rule) [N s/m]; None: none
 
 
 def damping_ratio(restitution: Array) -> Array:

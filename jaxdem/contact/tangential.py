@@ -109,14 +109,22 @@ def rotate_into_plane(x: Array, n: Array) -> Array:
 
     The stretch is capped at :data:`MAX_ROTATION_STRETCH` (a vector nearly
     parallel to the new normal is not blown up).
+
+    In float64 the stretch |x| / |x projected| is one square root of the ratio of the squares (a float64 root
+    costs ~10 multiplies per pair, docs/performance.md); the floor of the squares is sqrt(tiny), not tiny, so
+    that the reverse pass's 1 / floor^2 stays finite, which floors |x| at tiny^(1/4) = 1.2e-77 (units of x).
+    In float32 that floor would be 3.3e-10, above the shear histories of mm beads (~1e-11 m), so float32 keeps
+    the two norms, each floored at sqrt(tiny) (1.1e-19).
     """
-    # |x| / |x projected| with one square root; the floor of the squares is sqrt(tiny), not tiny, so that the
-    # reverse pass's 1 / floor stays finite (as in _shrink)
-    floor = jnp.sqrt(_tiny(x))
-    length2 = jnp.maximum(dot(x, x), floor)
+    if x.dtype == jnp.float64:
+        floor = jnp.sqrt(_tiny(x))
+        length2 = jnp.maximum(dot(x, x), floor)
+        x = tangent_part(x, n)
+        stretch2 = jnp.minimum(length2 / jnp.maximum(dot(x, x), floor), MAX_ROTATION_STRETCH**2)
+        return x * jnp.sqrt(stretch2)[..., None]
+    length = _norm(x)
     x = tangent_part(x, n)
-    stretch2 = jnp.minimum(length2 / jnp.maximum(dot(x, x), floor), MAX_ROTATION_STRETCH**2)
-    return x * jnp.sqrt(stretch2)[..., None]
+    return x * jnp.minimum(length / _norm(x), MAX_ROTATION_STRETCH)[..., None]
 
 
 #: the tangential conventions (module doc): jaxdem's, and LIGGGHTS' ``tangential history``
