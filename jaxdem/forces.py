@@ -288,7 +288,9 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt, 
     per_slot = ContactOutput(
         odd(out.force), slot_torque, odd(out.history), even(out.overlap), even(out.normal_force), even(out.normal_energy),
         even(out.tangential_energy), odd(out.normal_damping_force), odd(out.tangential_damping_force), odd(out.tangential_spring_force),
-        even(out.normal_stiffness), None, *(None if a is None else even(a) for a in (out.tangential_stiffness, out.normal_dashpot, out.tangential_dashpot)),
+        even(out.normal_stiffness),
+        **{name: None if a is None else even(a) for name, a in
+           (("tangential_stiffness", out.tangential_stiffness), ("normal_dashpot", out.normal_dashpot), ("tangential_dashpot", out.tangential_dashpot))},
     )
     return per_slot, PairContacts(i, j, listed, out), force, torque, raised
 

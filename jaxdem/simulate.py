@@ -375,15 +375,15 @@ def _inverse_masses(state: State) -> tuple[Array, Array]:
     return jnp.where(state.driven, 0.0, 1.0 / state.mass), jnp.where(state.driven, 0.0, 1.0 / state.inertia)
 
 
-def _unstable(dt, k, gamma, w) -> Array:
-    """Whether dt exceeds the critical step of a spring k with a dashpot gamma on a mass 1/w.
+def _unstable(dt, k, gamma, w, scale=1.0) -> Array:
+    """Whether dt exceeds the critical step of a spring k with a dashpot gamma on a mass scale / w.
 
     The central-difference limit with a dashpot, dt_crit = (2 / omega) (sqrt(1 + zeta^2) - zeta),
     omega^2 = k w, zeta = gamma sqrt(w / k) / 2 (O'Sullivan 2011 §2.4; what :func:`jaxdem.timestep.stable_step`
     takes at the reference overlap), is dt w (dt k + 2 gamma) > 4 squared out: no root and no divide per pair.
-    ``gamma`` None: no dashpot.
+    ``gamma`` None: no dashpot. ``scale``: w given times it (so that a caller need not divide).
     """
-    return dt * w * (dt * k + _twice(gamma)) > 4.0
+    return dt * w * (dt * k + (0.0 if gamma is None else 2.0 * gamma)) > 4.0 * scale
 
 
 def _sticking_unstable(dt, out, r_i, r_j, w_i, w_j, j_i, j_j) -> Array:
@@ -397,12 +397,7 @@ def _sticking_unstable(dt, out, r_i, r_j, w_i, w_j, j_i, j_j) -> Array:
     d = r_i + r_j - out.overlap
     four_d2 = 4.0 * d * d
     moment = (d * d + r_i * r_i - r_j * r_j) ** 2 * j_i + (d * d + r_j * r_j - r_i * r_i) ** 2 * j_j  # (2 d a)^2 / I summed
-    return dt * ((w_i + w_j) * four_d2 + moment) * (dt * out.tangential_stiffness + _twice(out.tangential_dashpot)) > 4.0 * four_d2
-
-
-def _twice(gamma):
-    """2 gamma, or 0 without a dashpot (None)."""
-    return 0.0 if gamma is None else 2.0 * gamma
+    return _unstable(dt, out.tangential_stiffness, out.tangential_dashpot, (w_i + w_j) * four_d2 + moment, scale=four_d2)
 
 
 def _sticking_unstable_on_wall(dt, out, r, w, j) -> Array:
@@ -422,11 +417,12 @@ def _pair_alarm(state: State, dt):
     """
     inverse_mass, inverse_inertia = _inverse_masses(state)
     # one gather of each pair side's (R, 1/m[, 1/I]) row; XLA drops the table the model does not read
-    rows = jnp.stack([state.radius, inverse_mass], axis=-1), jnp.stack([state.radius, inverse_mass, inverse_inertia], axis=-1)
+    masses = jnp.stack([state.radius, inverse_mass], axis=-1)
+    masses_and_inertias = jnp.stack([state.radius, inverse_mass, inverse_inertia], axis=-1)
 
     def alarm(i, j, out):
         sticking = out.tangential_stiffness is not None and state.clumps is None
-        props = rows[sticking]
+        props = masses_and_inertias if sticking else masses
         p_i, p_j = props[i], props[j]
         deep = out.overlap > MAX_OVERLAP_RATIO * jnp.minimum(p_i[:, 0], p_j[:, 0])
         unstable = jnp.zeros_like(deep)
