@@ -1,4 +1,9 @@
-"""Shared scene builders and oracles for the tests."""
+"""Shared scene builders and oracles for the tests.
+
+Tolerances: ``pytest.approx(x, rel=...)`` also accepts anything within its default ``abs=1e-12``, which for an
+expected value below 1e-12 / rel is the looser of the two: pass ``abs=0.0`` there (a full-suite audit of the
+twenty-fifth session found five such comparisons, now explicit). ``np.testing.assert_allclose`` has ``atol=0``.
+"""
 
 from __future__ import annotations
 

@@ -22,7 +22,7 @@ def test_local_damping_removes_the_fraction_alpha_of_a_driving_force():
     system, sim = _particle(jd.LocalDamping(0.7), v0=1e-3)
     m = float(sim.state.mass[0])
     sim = ROLL(system, sim, 200)
-    assert float(sim.state.velocity[0, 0]) == pytest.approx(1e-3 + 0.3 * 1e-3 / m * 200 * 1e-4, rel=1e-12)
+    assert float(sim.state.velocity[0, 0]) == pytest.approx(1e-3 + 0.3 * 1e-3 / m * 200 * 1e-4, rel=1e-12, abs=0.0)
 
 
 def test_viscous_damping_reaches_the_terminal_velocity():

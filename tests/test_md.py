@@ -116,3 +116,24 @@ def test_gradient_wrt_friction_matches_finite_differences():
         return jnp.sum(jax.lax.scan(one, jnp.zeros(10), jnp.diff(jnp.asarray(path)))[1])
 
     assert_grad_matches_fd(area, MU)
+
+
+@pytest.mark.parametrize("ratio", [1e-14, 1e-10, 1e-6, 1e-3, 0.3, 0.9, 1.0 - 1e-9, 1.0, 2.0])
+def test_virgin_curve_has_no_cancellation(ratio):
+    """|F| = mu N [1 - (1 - r)^{3/2}] to a few ulps at every r = s/s*, against the same curve in 50-digit
+    arithmetic (the direct form lost ~eps / r: 1e-4 relative at r = 1e-12, so a tiny shear history was
+    pushed by the wrong force); its gradient is finite at r = 1 and past it (gross slip)."""
+    from decimal import Decimal, localcontext
+
+    from jaxdem.contact.tangential import _virgin
+
+    with localcontext() as ctx:
+        ctx.prec = 50
+        r = min(Decimal(ratio), Decimal(1))
+        expected = float(Decimal(MU * N) * (1 - (1 - r) * (1 - r).sqrt()))
+    got = float(_virgin(jnp.asarray(ratio * S_STAR), jnp.asarray(MU * N), jnp.asarray(S_STAR)))
+    assert got == pytest.approx(expected, rel=4 * np.finfo(float).eps, abs=0.0)
+    grad = jax.grad(lambda s: _virgin(s, jnp.asarray(MU * N), jnp.asarray(S_STAR)))(jnp.asarray(ratio * S_STAR))
+    assert np.isfinite(float(grad))
+    if ratio < 1e-6:  # the slope is the Mindlin stiffness 1.5 mu N / s* = 8 G* a
+        assert float(grad) == pytest.approx(8 * G_STAR * A, rel=1e-6, abs=0.0)

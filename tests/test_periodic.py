@@ -53,9 +53,9 @@ def test_fluctuating_velocity_is_relative_to_the_homogeneous_flow():
     system, sim = _scene(np.array([[0.01, 0.01, z0]]), v, np.zeros((1, 3)), Cell.create(box, lg), dt=dt, brute_force=True)
     sim = ROLL(system, sim, n)
     x = np.asarray(sim.state.position)[0]
-    assert x[2] == pytest.approx(z0 + 0.01 * n * dt, rel=1e-12)
-    assert x[0] == pytest.approx(0.01 + 10 * dt * (n * z0 + 0.01 * dt * n * (n + 1) / 2), rel=1e-12)
-    assert x[1] == pytest.approx(0.01, rel=1e-12)
+    assert x[2] == pytest.approx(z0 + 0.01 * n * dt, rel=1e-12, abs=0.0)
+    assert x[0] == pytest.approx(0.01 + 10 * dt * (n * z0 + 0.01 * dt * n * (n + 1) / 2), rel=1e-12, abs=0.0)
+    assert x[1] == pytest.approx(0.01, rel=1e-12, abs=0.0)
     np.testing.assert_allclose(sim.state.velocity, v, rtol=0, atol=0)  # no force: v' is constant
 
 

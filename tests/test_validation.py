@@ -186,7 +186,7 @@ def test_the_stable_limit_includes_the_mindlin_spring(restitution):
         jd.init(system.replace(dt=jnp.asarray(1.01 * limit)), state)
 
 
-def _pressed(geometry, friction, slip, restitution=1.0):
+def _pressed(geometry, friction, slip, restitution=1.0, tangential=None):
     """Hertz-Mindlin contact(s) held at delta = 0.1 R by applied forces, with a tangential speed ``slip``: a sphere
     on a floor, or two spheres pressed together (arms R - delta / 2). Returns the system, the state and the
     sticking spring's exact limit 2 sqrt(m_t / k_t)(sqrt(1 + zeta_t^2) - zeta_t), its dashpot
@@ -208,27 +208,33 @@ def _pressed(geometry, friction, slip, restitution=1.0):
     velocity = np.zeros((bodies, 3))
     velocity[0, 1] = slip
     state = state.replace(velocity=jnp.asarray(velocity))
-    system = jd.System(jd.ContactModel(jd.Hertz(), jd.Mindlin()), mats, jnp.asarray(1e-6), applied_force=jnp.asarray(force))
+    tangential = jd.Mindlin() if tangential is None else tangential
+    system = jd.System(jd.ContactModel(jd.Hertz(), tangential), mats, jnp.asarray(1e-6), applied_force=jnp.asarray(force))
     m, inertia = float(state.mass[0]), float(state.inertia[0])
     m_eff, m_t = m / bodies, 1.0 / (bodies * (1.0 / m + arm**2 / inertia))
     k_t, k_n = 8.0 * float(pm.shear) * np.sqrt(r_eff * delta), 2.0 * float(pm.young) * np.sqrt(r_eff * delta)
     beta = abs(np.log(restitution)) / np.sqrt(np.log(restitution) ** 2 + np.pi**2)
-    zeta_t = 2 * np.sqrt(5 / 6) * beta * np.sqrt(k_t * m_eff) / (2 * np.sqrt(k_t * m_t))
+    damped = isinstance(tangential, jd.Mindlin) and tangential.damped  # Mindlin-Deresiewicz has no dashpot
+    zeta_t = 2 * np.sqrt(5 / 6) * beta * np.sqrt(k_t * m_eff) / (2 * np.sqrt(k_t * m_t)) if damped else 0.0
     zeta_n = np.sqrt(5 / 6) * beta  # Hertz: gamma_n = 2 sqrt(5/6) |beta| sqrt(k_n m*)
     return system, state, float(jd.critical_step(m_t, k_t, zeta_t)), float(jd.critical_step(m_eff, k_n, zeta_n))
 
 
-@pytest.mark.parametrize("geometry,search,restitution", [("wall", "cells", 1.0), ("pair", "cells", 1.0), ("wall", "brute", 1.0),
-                                                           ("pair", "brute", 1.0), ("wall", "cells", 0.5), ("pair", "cells", 0.5)])
-def test_the_runner_stops_a_sticking_spring_above_its_critical_step(geometry, search, restitution):
+@pytest.mark.parametrize("geometry,search,restitution,law", [
+    ("wall", "cells", 1.0, "mindlin"), ("pair", "cells", 1.0, "mindlin"), ("wall", "brute", 1.0, "mindlin"),
+    ("pair", "brute", 1.0, "mindlin"), ("wall", "cells", 0.5, "mindlin"), ("pair", "cells", 0.5, "mindlin"),
+    ("wall", "cells", 1.0, "md"), ("pair", "brute", 1.0, "md")])
+def test_the_runner_stops_a_sticking_spring_above_its_critical_step(geometry, search, restitution, law):
     """The runtime stable-step alarm counts the sticking tangential spring and its dashpot, not only the normal
     spring: a Mindlin contact held at delta = 0.1 R, sticking, runs at 0.99 of its spring's exact limit
     (2/omega)(sqrt(1+zeta_t^2)-zeta_t) (1/m_t with both centres and both spins, arms from the overlap) and is
     stopped with UNSTABLE_STEP, naming the particle, at 1.01 (the normal spring is still below its own limit
     there). The same contact sliding (mu = 0.01, a slip of 10 m/s: friction would take ~200 steps to bring the
     sphere to rolling, when it sticks) has no tangential spring to go unstable and runs.
-    Pair table and per-slot paths, pair and wall, without and with dashpots."""
-    system, state, limit, normal_limit = _pressed(geometry, 10.0, 1e-4, restitution)
+    Pair table and per-slot paths, pair and wall, without and with dashpots. Mindlin-Deresiewicz in microslip
+    (its no-slip slope 8 G* a, no tangential dashpot) and in gross slip the same way."""
+    tangential = jd.MindlinDeresiewicz() if law == "md" else jd.Mindlin()
+    system, state, limit, normal_limit = _pressed(geometry, 10.0, 1e-4, restitution, tangential)
     assert 1.01 * limit < 0.75 * normal_limit
 
     def run(system, state, dt):
@@ -243,7 +249,7 @@ def test_the_runner_stops_a_sticking_spring_above_its_critical_step(geometry, se
     with pytest.raises(jd.SimulationError) as err:
         run(system, state, 1.01 * limit)
     assert err.value.code & jd.errors.UNSTABLE_STEP and err.value.step == 1 and err.value.particle == 0
-    sliding, state_s, *_ = _pressed(geometry, 0.01, 10.0, restitution)
+    sliding, state_s, *_ = _pressed(geometry, 0.01, 10.0, restitution, tangential)
     _, traj = run(sliding, state_s, 1.01 * limit)
     assert traj["velocity"][-1, 0, 1] > 8.0  # still sliding (it would roll at ~ 5/7 of 10 m/s)
 

@@ -65,7 +65,8 @@ class TangentialForce(NamedTuple):
     spring_force: Array  # (dim,) spring part of ``force`` [N]
     damping_force: Array  # (dim,) dashpot part of ``force`` [N]
     #: () k_t where the spring sticks (its tangent stiffness), 0 where the contact slides or is open [N/m]; read by
-    #: the runner's stable-step alarm. ``None``: a law that does not give one (Mindlin-Deresiewicz: no alarm).
+    #: the runner's stable-step alarm (Mindlin-Deresiewicz: its no-slip slope 8 G* a where not in gross slip).
+    #: ``None``: a law that does not give one.
     stiffness: Array | None = None
     dashpot: Array | None = None  # () gamma_t where the spring sticks (the dashpot acts), 0 elsewhere [N s/m]
 
@@ -278,9 +279,19 @@ def _check_convention(owner: str, convention: str) -> None:
 
 
 def _virgin(size: Array, limit: Array, slip_size: Array) -> Array:
-    """Mindlin-Deresiewicz virgin curve |F| = mu N [1 - (1 - s/s*)^{3/2}] (capped at full slip s >= s*)."""
+    """Mindlin-Deresiewicz virgin curve |F| = mu N [1 - (1 - r)^{3/2}], r = s/s* (capped at full slip r >= 1).
+
+    Written without cancellation: with q = sqrt(1 - r), 1 - q^3 = (1 - q)(1 + q + q^2) and 1 - q = r / (1 + q), so
+
+        1 - (1 - r)^{3/2} = r [1 + (1 - r) / (1 + q)],
+
+    a sum of positive terms, exact to a few ulps for every r in [0, 1] (the direct form loses ~eps / r: at
+    r = 1e-12 its force was 1e-4 off the Mindlin slope 8 G* a s). The root's argument is floored at tiny so that
+    the reverse pass at r = 1 (gross slip) multiplies a finite 1 / (2 sqrt(tiny)) by (1 - r) = 0.
+    """
     ratio = jnp.minimum(size / jnp.maximum(slip_size, _tiny(slip_size)), 1.0)
-    return limit * (1.0 - (1.0 - ratio) ** 1.5)
+    rest = 1.0 - ratio
+    return limit * ratio * (1.0 + rest / (1.0 + jnp.sqrt(jnp.maximum(rest, _tiny(rest)))))
 
 
 @pytree_dataclass
@@ -321,6 +332,11 @@ class MindlinDeresiewicz:
     Energy: the law returns no stored elastic energy (the hysteretic spring
     has none in closed form); ``System(track_energy=True)`` refuses it.
 
+    Stable step: the runner's alarm takes the no-slip slope 8 G* a (the slope
+    at the start of every branch) where the contact is not in gross slip: a
+    mode that grows at the step's Nyquist frequency reverses every step and so
+    sees that slope, not the softer secant or tangent of the current branch.
+
     References:
       R. D. Mindlin, H. Deresiewicz (1953) J. Appl. Mech. 20:327-344.
       K. L. Johnson (1985) Contact Mechanics, CUP, §7.4.
@@ -342,21 +358,24 @@ class MindlinDeresiewicz:
         s, s_r, f_r = (rotate_into_plane(history[..., k * dim:(k + 1) * dim], n) for k in range(3))
         turned = history[..., 3 * dim] > 0.5
         limit = mat.friction * jnp.abs(normal.total)
-        slip = 1.5 * limit / self.stiffness(c, mat, normal)  # s* = 3 mu N / (16 G* a)
+        k0 = self.stiffness(c, mat, normal)
+        slip = 1.5 * limit / k0  # s* = 3 mu N / (16 G* a)
 
         def force(s, s_r, f_r, turned):
+            """The force on the current branch, capped at mu N, and the cap's factor (1 where it did not act)."""
             d = jnp.where(turned[..., None], s - s_r, s)
             size = _norm(d)
             branch = f_r - (2.0 * _virgin(0.5 * size, limit, slip) / size)[..., None] * d
             virgin = -(_virgin(size, limit, slip) / size)[..., None] * d
             f = jnp.where(turned[..., None], branch, virgin)
-            return f * _shrink(limit, _norm(f))[..., None]
+            cap = _shrink(limit, _norm(f))
+            return f * cap[..., None], cap
 
         step = tangent_part(c.velocity, n) * dt
         # a turning point where the increment opposes the current loading direction
         loading = jnp.where(turned[..., None], s - s_r, s)
         reverse = dot(step, loading) < 0
-        f_now = force(s, s_r, f_r, turned)
+        f_now, _ = force(s, s_r, f_r, turned)
         s_r = jnp.where(reverse[..., None], s, s_r)
         f_r = jnp.where(reverse[..., None], f_now, f_r)
         turned = turned | reverse
@@ -364,11 +383,17 @@ class MindlinDeresiewicz:
         # gross sliding: the displacement from the origin (turning point) is held at s* (2 s*)
         d = jnp.where(turned[..., None], s - s_r, s)
         reach = jnp.where(turned, 2.0 * slip, slip)
-        d = d * _shrink(reach, _norm(d))[..., None]
+        held = _shrink(reach, _norm(d))
+        d = d * held[..., None]
         s = jnp.where(turned[..., None], s_r + d, d)
-        f = force(s, s_r, f_r, turned)
+        f, cap = force(s, s_r, f_r, turned)
         active = c.active[..., None]
         zero = jnp.zeros_like(f)
         out = jnp.concatenate([s, s_r, f_r, turned[..., None].astype(s.dtype)], axis=-1)
         f = jnp.where(active, f, zero)
-        return TangentialForce(f, jnp.where(active, out, 0.0), jnp.zeros_like(limit), f, zero)
+        # the stable-step alarm's stiffness: a reversal starts a branch of slope f'(0) = 8 G* a (Masing), and an
+        # unstable mode reverses every step, so the no-slip slope is the contact's stiffest response wherever it is
+        # not in gross slip (neither the displacement held at the reach nor the Coulomb cap acted)
+        sticking = c.active & (held >= 1.0) & (cap >= 1.0)
+        stiffness = jnp.where(sticking, k0, 0.0)
+        return TangentialForce(f, jnp.where(active, out, 0.0), jnp.zeros_like(limit), f, zero, stiffness, jnp.zeros_like(limit))
