@@ -166,6 +166,11 @@ def _pairs_of(system, state: State, listed: Array, i: Array, j: Array) -> tuple[
 #: (experiments/pair_blocks.py)
 PAIR_BLOCK = 16384
 PAIR_BLOCKS_FROM = 6 * PAIR_BLOCK
+#: the backends whose pair tables are evaluated in blocks: the blocks keep a block's per-pair intermediates in a
+#: CPU core's cache. An accelerator has no such cache to fit and would pay each block as an iteration of a device
+#: loop (on a GPU a host round-trip for the loop's predicate and another for the skip's), so there the table is
+#: evaluated whole (not measured on a GPU: none was lent to the session that wrote this, docs/design.md).
+BLOCKED_BACKENDS = ("cpu",)
 #: whether a block of padding only is skipped (:func:`_pairs_in_blocks`; off only to measure what it saves)
 SKIP_EMPTY_BLOCKS = True
 
@@ -207,7 +212,7 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     bitwise or and minimum: the runner's per-pair error checks, reduced inside the loop so that the loop
     stacks no per-pair array for them (31k settle, float64: ~3 % of the step).
 
-    A table of at least :data:`PAIR_BLOCKS_FROM` pairs is evaluated in blocks of :data:`PAIR_BLOCK` pairs, in a
+    On a CPU (:data:`BLOCKED_BACKENDS`) a table of at least :data:`PAIR_BLOCKS_FROM` pairs is evaluated in blocks of :data:`PAIR_BLOCK` pairs, in a
     ``lax.scan`` that carries the sums: the gathers, the geometry, the law and the scatter-add of one block,
     then the next. XLA:CPU splits the law into a few dozen loop fusions, each reading several per-pair
     intermediates that the one before wrote; past ~100k pairs those arrays no longer stay in cache (float64,
@@ -228,7 +233,7 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     sums = jnp.zeros((n, width), state.position.dtype)
     p = slot.shape[0]
     blocks = -(-p // PAIR_BLOCK)
-    if blocks <= 1 or p < PAIR_BLOCKS_FROM:
+    if blocks <= 1 or p < PAIR_BLOCKS_FROM or jax.default_backend() not in BLOCKED_BACKENDS:
         out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, slot, history, dt)
         return out, torque_j, listed, i, j, _sum_over_pairs(sums, out, torque_j, i, j), None if alarm is None else alarm(i, j, out)
     pad = blocks * PAIR_BLOCK - p

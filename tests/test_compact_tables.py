@@ -316,6 +316,13 @@ def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluat
     # what the case covers: the last block padded, several blocks carrying the sums, and blocks of padding only
     assert capacity % block != 0 and -(-listed // block) >= 3
     assert -(-capacity // block) * block - listed >= block, "no block of padding only: the test tests nothing"
+    # an accelerator evaluates the same table whole (no core cache to fit; each block would be a device-loop iteration)
+    monkeypatch.setattr(jax, "default_backend", lambda: "gpu")
+    assert "scan" not in str(jax.make_jaxpr(lambda h: forces._pairs_in_blocks(system, sim.state, sim.neighbours.idx, sim.neighbours.pairs.slot,
+                                                                              h, system.dt))(sim.history))
+    monkeypatch.undo()
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
     (_, blocked), g_blocked = _young_loss(system, sim)(jnp.log(system.materials.young))
     np.testing.assert_allclose(blocked.state.position, whole.state.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(blocked.history, whole.history, rtol=0, atol=1e-18)
