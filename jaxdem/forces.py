@@ -219,7 +219,9 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     settled packs, the whole step's time per pair-table entry: 62 ns at 31k pairs, 57 at 60k, 100 at 117k; 87 at
     117k in blocks). The
     scan's stacked outputs are written block by block (dynamic-update-slices); XLA drops the ones no consumer
-    reads, so with the sums inside the scan a settle step stacks only the new history. Below
+    reads, so with the sums inside the scan a settle step stacks none. The history is carried instead: each block
+    reads its slice of the table's history and writes its new history back in place (31k settle, float64: 3-5 %
+    of the step against stacking it, docs/performance.md). Below
     :data:`PAIR_BLOCKS_FROM` the loop costs more than it saves. A table allocated by
     :mod:`jaxdem.neighbours` has whole blocks; another is padded to whole blocks (padding pairs are not listed
     and add zero to particle 0) and the outputs cut back to it. The table is compacted, its listed pairs
@@ -238,28 +240,33 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
         return out, torque_j, listed, i, j, _sum_over_pairs(sums, out, torque_j, i, j), None if alarm is None else alarm(i, j, out)
     pad = blocks * PAIR_BLOCK - p
     slot = jnp.pad(slot, (0, pad), constant_values=idx.size).reshape(blocks, PAIR_BLOCK)
-    history = jnp.pad(history, ((0, pad),) + ((0, 0),) * (history.ndim - 1)).reshape((blocks, PAIR_BLOCK) + history.shape[1:])
+    history = jnp.pad(history, ((0, pad),) + ((0, 0),) * (history.ndim - 1))
 
     def evaluated(carry, a):
-        sums, raised = carry
-        out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, a[0], a[1], dt)
+        # the block's history is read from the carried table and its new history written back in place, so the
+        # loop neither stacks it into a zeroed (blocks, PAIR_BLOCK, H) output nor copies that back afterwards
+        sums, raised, history = carry
+        slot_b, start = a[0], a[1] * PAIR_BLOCK
+        out, torque_j, listed, i, j = _listed_pair_model(system, state, idx, slot_b, jax.lax.dynamic_slice_in_dim(history, start, PAIR_BLOCK), dt)
         if alarm is not None:
             code, first = alarm(i, j, out)
             raised = (raised[0] | code, jnp.minimum(raised[1], first))
-        return (_sum_over_pairs(sums, out, torque_j, i, j), raised), (out, torque_j, listed, i, j)
+        history = jax.lax.dynamic_update_slice_in_dim(history, out.history, start, 0)
+        return (_sum_over_pairs(sums, out, torque_j, i, j), raised, history), (out, torque_j, listed, i, j)
 
     def block(carry, a):
         if not SKIP_EMPTY_BLOCKS:
             return evaluated(carry, a)
         # the table is compacted (its listed pairs first), so a block whose first pair is padding is all padding:
-        # its outputs are those of pairs that are not listed, zero, and it adds nothing to the sums
+        # its outputs are those of pairs that are not listed, zero (its history is zero already), and it adds
+        # nothing to the sums
         empty = jax.tree.map(lambda t: jnp.zeros(t.shape, t.dtype), jax.eval_shape(evaluated, carry, a)[1])
         return jax.lax.cond(a[0][0] < idx.size, evaluated, lambda carry, a: (carry, empty), carry, a)
 
     none = None if alarm is None else (jnp.int32(0), jnp.int32(n))
-    (sums, raised), per_block = jax.lax.scan(block, (sums, none), (slot, history))
+    (sums, raised, history), per_block = jax.lax.scan(block, (sums, none, history), (slot, jnp.arange(blocks)))
     out, torque_j, listed, i, j = jax.tree.map(lambda a: a.reshape((blocks * PAIR_BLOCK,) + a.shape[2:])[:p], per_block)
-    return out, torque_j, listed, i, j, sums, raised
+    return out._replace(history=history[:p]), torque_j, listed, i, j, sums, raised
 
 
 def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt, alarm=None):
