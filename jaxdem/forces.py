@@ -252,7 +252,8 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
             code, first = alarm(i, j, out)
             raised = (raised[0] | code, jnp.minimum(raised[1], first))
         history = jax.lax.dynamic_update_slice_in_dim(history, out.history, start, 0)
-        return (_sum_over_pairs(sums, out, torque_j, i, j), raised, history), (out, torque_j, listed, i, j)
+        sums = _sum_over_pairs(sums, out, torque_j, i, j)
+        return (sums, raised, history), (out._replace(history=None), torque_j, listed, i, j)  # the history: carried
 
     def block(carry, a):
         if not SKIP_EMPTY_BLOCKS:
