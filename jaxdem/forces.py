@@ -203,7 +203,7 @@ def _sum_over_pairs(sums: Array, out: ContactOutput, torque_j: Array | None, i: 
     return sums.at[jnp.concatenate([i, j])].add(rows)
 
 
-def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt, alarm=None):
+def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Array, dt, alarm=None, near=None):
     """:func:`_listed_pair_model` on the pair table, the sums of its forces and torques on the particles, and
     ``alarm`` reduced over the table: ``(output seen from i, torque about j or None, listed, i, j, sums,
     alarm)``, ``sums`` (N, dim [+ rot]).
@@ -229,6 +229,9 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
     model's own for pairs that are not listed). A table sized for a scene's densest state is mostly padding
     before that state forms (the 31k settle at step 2,000: 48k listed pairs of 131k, 4.2 against 6.8 ms per
     step in float32; settled, 112.5k: 8.3 against 9.3 ms in float64).
+
+    ``near`` (an int32 scalar or None): the table's first ``near`` pairs are the only ones that can touch
+    (:func:`jaxdem.neighbours.near_first`), so the blocks that start past them are skipped too.
     """
     n, dim = state.position.shape
     width = dim + (state.angular_velocity.shape[1] if system.model.needs_rotation else 0)
@@ -262,7 +265,13 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
         # its outputs are those of pairs that are not listed, zero (its history is zero already), and it adds
         # nothing to the sums
         empty = jax.tree.map(lambda t: jnp.zeros(t.shape, t.dtype), jax.eval_shape(evaluated, carry, a)[1])
-        return jax.lax.cond(a[0][0] < idx.size, evaluated, lambda carry, a: (carry, empty), carry, a)
+        evaluate = a[0][0] < idx.size
+        if near is None:
+            return jax.lax.cond(evaluate, evaluated, lambda carry, a: (carry, empty), carry, a)
+        # the blocks past the near part hold listed pairs that cannot touch: the model's outputs for them are zero,
+        # as for padding (their i, j and listed flag are the table's)
+        skipped = lambda carry, a: (carry, empty[:2] + _pair_indices(idx, a[0])[:3])
+        return jax.lax.cond(evaluate & (a[1] * PAIR_BLOCK < near), evaluated, skipped, carry, a)
 
     none = None if alarm is None else (jnp.int32(0), jnp.int32(n))
     (sums, raised, history), per_block = jax.lax.scan(block, (sums, none, history), (slot, jnp.arange(blocks)))
@@ -288,7 +297,10 @@ def _pair_contacts(system, state: State, idx: Array, pairs, history: Array, dt, 
     """
     _check_layout(history, True)
     n = idx.shape[0]
-    out, torque_j, listed, i, j, sums, raised = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt, alarm)
+    # the near part's bound holds for the plain positions the list was ordered at; with compensated positions
+    # (coordinates far from the origin in float32) their rounding could exceed it, so every block is evaluated
+    near = pairs.near if state.position_residual is None else None
+    out, torque_j, listed, i, j, sums, raised = _pairs_in_blocks(system, state, idx, pairs.slot, history, dt, alarm, near)
     odd = lambda a: nl.spread_pairs(pairs, a, -a)
     even = lambda a: nl.spread_pairs(pairs, a, a)
     force = sums[:, :state.dim]

@@ -232,11 +232,22 @@ class PairTable:
       source: (N, K) per slot, the row of the (2P + 1)-row table [pairs seen from i; pairs seen
         from j; zeros] that holds its contact: p, P + p for a mirror slot, 2P for padding.
       full: more pairs were listed than the table holds (the runner reallocates).
+      near: with a near part (:func:`near_first`; None without): the table's first ``near`` pairs are the listed
+        pairs that could touch at the last ordering, so the others cannot touch while no particle has moved
+        ``NEAR_SKIN`` x skin / 2 from ``near_reference`` (the table's capacity: not ordered yet, all may).
+      near_reference: (N, dim) the positions at the last ordering [m] (inf: not ordered yet).
+      near_skin: () the near part's gap, ``NEAR_SKIN`` x skin at allocation [m].
+      moved_to: (P,) with a near part, where each pair of the table as built is now (``source`` indexes the
+        table as built: the orderings move the pairs, not the (N, K) map).
     """
 
     slot: Array
     source: Array
     full: Array
+    near: Array | None = None
+    near_reference: Array | None = None
+    near_skin: Array | None = None
+    moved_to: Array | None = None
 
     @property
     def capacity(self) -> int:
@@ -289,6 +300,98 @@ def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTabl
     p = jnp.arange(capacity, dtype=jnp.int32)
     source = jnp.full(n * k + 1, 2 * capacity, jnp.int32).at[jnp.where(listed, slot, n * k)].set(p).at[mirror].set(capacity + p)
     return PairTable(slot, source[:n * k].reshape(n, k), overflow if full is None else full | overflow)
+
+
+#: the near part of a blocked pair table, as a fraction of the skin (None: no near part). A pair table evaluated in
+#: blocks (jaxdem.forces.PAIR_BLOCKS_FROM, on a CPU) lists every pair within the skin, and settled more than a
+#: third of them do not touch (the 31k settle at step 12,000: 68k of 111k); ordered with the pairs whose gap is below
+#: NEAR_SKIN x skin first, the blocks past them are skipped until some particle has moved NEAR_SKIN x skin / 2.
+#: In-process A/B on the 31k settle's states (the runner's chunk, fastest of 6, float64): steps 2,000 / 12,000 /
+#: 20,000: 4.91 / 10.01 / 8.39 ms per step without, 4.26 / 8.93 / 7.84 at 0.25, 4.14 / 8.28 / 7.18 at 0.125
+#: (docs/design.md, "The near part of a blocked pair table")
+NEAR_SKIN = 0.125
+
+
+def _inclusive_count(flags: Array) -> Array:
+    """The running count of ``flags`` (B,) bool as int32 (the cumsum), by unrolled adds in rows of 32.
+
+    On XLA:CPU ``jnp.cumsum`` of 16,384 entries (a parallel prefix of strided slices) takes ~165 us and a
+    product with a triangular matrix goes to YNNPACK; 32 unrolled adds down the columns of (B / 32, 32) rows,
+    then the same for the rows' totals, ~80 us (measured 2026-12-24).
+    """
+    width = 32
+    if flags.shape[0] <= width or flags.shape[0] % width:
+        return jnp.cumsum(flags, dtype=jnp.int32)
+    rows = flags.reshape(-1, width).astype(jnp.int32)
+    total, within = jnp.zeros(rows.shape[0], jnp.int32), []
+    for k in range(width):
+        total = total + rows[:, k]
+        within.append(total)
+    return (jnp.stack(within, axis=1) + (_inclusive_count(total) - total)[:, None]).reshape(-1)
+
+
+def with_near_part(table: PairTable, position: Array, near_skin) -> PairTable:
+    """``table`` with a near part of gap ``near_skin`` that is not ordered yet (every pair may touch; :func:`near_first`
+    orders it)."""
+    dtype = jnp.asarray(position).dtype
+    return table.replace(near=jnp.asarray(table.capacity, jnp.int32), near_reference=jnp.full(jnp.shape(position), jnp.inf, dtype),
+                         near_skin=jnp.asarray(near_skin, dtype), moved_to=jnp.arange(table.capacity, dtype=jnp.int32))
+
+
+def near_first(table: PairTable, idx: Array, position: Array, radius: Array, history: Array) -> tuple[PairTable, Array]:
+    """Order a pair table with a near part at ``position``: its listed pairs whose gap is below its ``near_skin``
+    first, then its other listed pairs, each in the table's order, then its padding; ``history`` (P, H)
+    moves with its pairs (the others' is zero: they do not touch).
+
+    A pair whose gap was g at the ordering has since closed it by at most |u_i - u_j| <= 2 max |u| (u the
+    displacements since), so the pairs past the near ones cannot touch while :func:`near_stale` is false and
+    the contact kernel may skip them (:func:`jaxdem.forces.interactions`). The same contacts, forces and
+    history as the unordered table: only the order of the pairs and of their zero contributions changes.
+    """
+    n, k = idx.shape
+    p = table.capacity
+    listed = table.slot < n * k  # a prefix of the table: it is compacted
+    s = jnp.where(listed, table.slot, 0)
+    i, j = s // k, jnp.where(listed, idx.reshape(-1)[s], 0)
+    d = position[j] - position[i]
+    reach = radius[i] + radius[j] + table.near_skin
+    near = listed & (dot(d, d) < reach * reach)
+    count = _inclusive_count(near)
+    m = count[-1]
+    q = jnp.arange(p, dtype=jnp.int32)
+    to = jnp.where(near, count - 1, jnp.where(listed, m + q - count, q))  # near pairs, then the far ones, then padding
+    from_ = jnp.zeros_like(q).at[to].set(q, unique_indices=True)
+    history = jnp.where(near.reshape((-1,) + (1,) * (history.ndim - 1)), history, 0)[from_]
+    table = table.replace(slot=table.slot[from_], near=m, near_reference=jnp.asarray(position), moved_to=to[table.moved_to])
+    return table, history
+
+
+def near_stale(nb, position: Array) -> Array:
+    """Whether a list's pair table has a near part that :func:`near_first` must order again at ``position``: some
+    particle has moved the table's ``near_skin`` / 2 since the last ordering (one predicate for the batch inside
+    :func:`shared_rebuild`). False without a near part."""
+    table = getattr(nb, "pairs", None)
+    if table is None or table.near is None:
+        return jnp.array(False)
+    return _any_in_batch(_moved_beyond(position - table.near_reference, 0.5 * table.near_skin))
+
+
+def order_near(nb, position: Array, radius: Array, history: Array):
+    """:func:`near_first` on a list's pair table (``nb`` and ``history`` unchanged without a near part)."""
+    table = getattr(nb, "pairs", None)
+    if table is None or table.near is None or radius is None:
+        return nb, history
+    table, history = near_first(table, nb.idx, position, radius, history)
+    return nb.replace(pairs=table), history
+
+
+def _near_part_wanted(nb, capacity: int) -> bool:
+    """Whether a new pair table of ``capacity`` pairs gets a near part: NEAR_SKIN set, a non-periodic list, and
+    a table that :mod:`jaxdem.forces` evaluates in blocks (read at allocation: the table's layout is fixed then)."""
+    from . import forces
+
+    return (NEAR_SKIN is not None and not nb.periodic and capacity >= forces.PAIR_BLOCKS_FROM and capacity > forces.PAIR_BLOCK
+            and jax.default_backend() in forces.BLOCKED_BACKENDS)
 
 
 @pytree_dataclass
@@ -516,6 +619,8 @@ def _build(nb: CellList, x: Array, shape: Array | None) -> CellList:
         too_fine = jnp.any((widths / jnp.asarray(grid, widths.dtype) < nb.reach) & jnp.asarray(grid >= 3))
     # the flags stay set until the runner reallocates (a later build that fits does not clear them)
     pairs = None if nb.pairs is None else pair_table(idx, nb.pairs.capacity, nb.pairs.full)
+    if pairs is not None and nb.pairs.near is not None:
+        pairs = with_near_part(pairs, nb.pairs.near_reference, nb.pairs.near_skin)
     return nb.replace(idx=idx, reference_position=x, reference_shape=shape, full=nb.full | cell_full | row_full, cell_full=nb.cell_full | cell_full,
                       too_fine=nb.too_fine | too_fine,
                       pairs=pairs)
@@ -619,7 +724,8 @@ def _allocate_cells(search: "NeighbourSearch", position, extra_capacity: int, ce
     else:
         wanted = max(search.capacity_multiplier * listed + int(extra_pairs), slot_pairs / 2, search.min_pairs)
         capacity = _table_size(wanted, slot_pairs)
-    nb = nb.replace(pairs=_pair_table_jit(nb.idx, _in_whole_blocks(capacity)))
+    table = _pair_table_jit(nb.idx, _in_whole_blocks(capacity))
+    nb = nb.replace(pairs=with_near_part(table, x, NEAR_SKIN * search.skin) if _near_part_wanted(nb, table.capacity) else table)
     if walls is None or radius is None:
         return nb
     position = jnp.asarray(position)
@@ -652,7 +758,10 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
         x, shape = position, None
         stale = _any_in_batch(needs_rebuild(nb, position, walls, radius))
     rebuilt = lambda args: _rebuilt(args[0], x, shape, position, args[1], walls, radius)
-    return jax.lax.cond(stale, rebuilt, lambda args: args, (nb, history))
+    nb, history = jax.lax.cond(stale, rebuilt, lambda args: args, (nb, history))
+    if nb.pairs is None or nb.pairs.near is None or radius is None:
+        return nb, history
+    return jax.lax.cond(near_stale(nb, position), lambda args: order_near(args[0], position, radius, args[1]), lambda args: args, (nb, history))
 
 
 def _walls_moved(nb: CellList, walls, radius) -> Array:
@@ -704,7 +813,7 @@ def _rebuilt(nb: CellList, x: Array, shape, position: Array, history: Array, wal
     table = nb.walls if walls is not None and radius is not None else None
     if table is not None:
         new = new.replace(walls=wall_table(position, radius, walls, nb.skin, table.capacity, table.full))
-    return new, carry_history(nb, new, history)
+    return order_near(new, position, radius, carry_history(nb, new, history))
 
 
 def split_update(nbrs) -> bool:
@@ -981,6 +1090,8 @@ def spread_pairs(pairs: "PairTable", seen_from_i: Array, seen_from_j: Array) -> 
     i's slot for j gets ``seen_from_i``, j's slot for i ``seen_from_j``, empty slots zero
     (``pairs.source`` indexes the concatenation [seen_from_i, seen_from_j, 0]).
     """
+    if pairs.moved_to is not None:  # back to the order the table was built in, which ``source`` indexes
+        seen_from_i, seen_from_j = seen_from_i[pairs.moved_to], seen_from_j[pairs.moved_to]
     pad = jnp.zeros((1,) + seen_from_i.shape[1:], seen_from_i.dtype)
     return jnp.concatenate([seen_from_i, seen_from_j, pad])[pairs.source]
 

@@ -327,3 +327,66 @@ def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluat
     np.testing.assert_allclose(blocked.state.position, whole.state.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(blocked.history, whole.history, rtol=0, atol=1e-18)
     np.testing.assert_allclose(g_blocked, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
+
+
+def test_a_near_part_reorders_a_blocked_table_and_changes_nothing_else(monkeypatch):
+    """A pair table evaluated in blocks gets a near part (neighbours.near_first: the listed pairs that can touch
+    first, the blocks past them skipped until some particle has moved NEAR_SKIN x skin / 2). Through the runner
+    (orderings and rebuilds between steps) and through a rollout and its gradient: the same trajectory, per-slot
+    history, energy ledger and gradient as the same blocked table without one; blocks were skipped."""
+    system, state = _scene(3, n=80, seed=4, lid_speed=0.5)
+    system = system.replace(track_energy=True)
+    capacity = _pair(system, state, True).neighbours.pairs.capacity
+    block = max(capacity // 16, 1)
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
+    near = _pair(system, state, True)
+    monkeypatch.setattr(nl, "NEAR_SKIN", None)
+    plain = _pair(system, state, True)
+    monkeypatch.undo()
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
+    table = near.neighbours.pairs
+    assert table.near is not None and plain.neighbours.pairs.near is None
+    assert int(table.near) == table.capacity and not np.isfinite(np.asarray(table.near_reference)).any()  # not ordered yet
+
+    # an ordering moves pairs, not contacts: near pairs first, the same set of slots, the same per-slot history
+    ran, _ = jd.run(system, near, 200)
+    before = ran.neighbours.pairs
+    ordered, history = nl.near_first(before, ran.neighbours.idx, ran.state.position + 1e-6, ran.state.radius, ran.history)
+    k = ran.neighbours.idx.shape[1]
+    listed = np.asarray(ordered.slot) < ran.neighbours.idx.size
+    m = int(ordered.near)
+    assert listed[:m].all() and 0 < m < listed.sum() - block, "no block past the near part: the test tests nothing"
+    np.testing.assert_array_equal(np.sort(np.asarray(ordered.slot)), np.sort(np.asarray(before.slot)))
+    s = np.asarray(ordered.slot)[:listed.sum()]
+    i, j = s // k, np.asarray(ran.neighbours.idx).reshape(-1)[s]
+    x, r = np.asarray(ran.state.position) + 1e-6, np.asarray(ran.state.radius)
+    gap = np.linalg.norm(x[j] - x[i], axis=1) - r[i] - r[j]
+    assert (gap[:m] < float(ordered.near_skin)).all() and (gap[m:] >= float(ordered.near_skin) * (1 - 1e-12)).all()
+    assert np.abs(np.asarray(ran.history)).max() > 0
+    np.testing.assert_array_equal(nl.slot_history(ordered, history), nl.slot_history(before, ran.history))
+
+    # the runner: orderings between steps, rebuilds, the ledger
+    a, b = near, plain
+    orderings, skipped = 0, False
+    for _ in range(6):
+        reference = np.asarray(a.neighbours.pairs.near_reference)
+        a, _ = jd.run(system, a, 100)
+        b, _ = jd.run(system, b, 100)
+        orderings += not np.array_equal(reference, np.asarray(a.neighbours.pairs.near_reference))
+        listed = int(np.sum(np.asarray(a.neighbours.pairs.slot) < a.neighbours.idx.size))
+        skipped |= -(-int(a.neighbours.pairs.near) // block) < -(-listed // block)
+    assert orderings >= 3 and skipped
+    np.testing.assert_allclose(a.state.position, b.state.position, rtol=0, atol=1e-13)
+    np.testing.assert_allclose(a.state.force, b.state.force, rtol=0, atol=1e-9 * float(np.abs(b.state.force).max()))
+    np.testing.assert_allclose(jd.slot_history(a), jd.slot_history(b), rtol=0, atol=1e-9 * float(np.abs(b.history).max()))
+    for (path, got), want in zip(jax.tree_util.tree_leaves_with_path(a.ledger), jax.tree.leaves(b.ledger)):
+        np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * max(float(np.abs(want).max()), 1e-30), err_msg=str(path))
+
+    # a rollout (the ordering inside the step) and its gradient
+    (_, end_a), g_a = _young_loss(system, near, steps=60)(jnp.log(system.materials.young))
+    (_, end_b), g_b = _young_loss(system, plain, steps=60)(jnp.log(system.materials.young))
+    assert np.isfinite(np.asarray(end_a.neighbours.pairs.near_reference)).all()  # ordered in the rollout
+    np.testing.assert_allclose(end_a.state.position, end_b.state.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(g_a, g_b, rtol=1e-10, atol=1e-14 * float(np.abs(g_b).max()))
