@@ -287,9 +287,8 @@ def advance(system: System, sim: SimState, list_update: str = "auto") -> tuple[S
     """:func:`step`, also returning the step's :class:`~jaxdem.forces.Interactions` (for measurements).
 
     ``list_update``: ``"auto"`` rebuilds the neighbour list inside the step when it is stale (a ``lax.cond``);
-    ``"keep"``, ``"order"`` and ``"rebuild"`` (non-periodic cell lists only, :func:`neighbours.split_update`) skip
-    the test and keep the list, order its pair table's near part again (:func:`neighbours.near_first`) or rebuild
-    it, for a runner that takes the decision outside the step (:func:`_chunk`).
+    ``"keep"`` and ``"rebuild"`` (non-periodic cell lists only, :func:`neighbours.split_update`) skip the
+    test and keep or rebuild it, for a runner that takes the decision outside the step (:func:`_chunk`).
     """
     dt = system.dt
     rotation = system.model.needs_rotation
@@ -298,8 +297,6 @@ def advance(system: System, sim: SimState, list_update: str = "auto") -> tuple[S
     compact_walls = wall_history is not None and nl.per_pair(wall_history)
     if list_update == "keep":
         nbrs, history = sim.neighbours, sim.history
-    elif list_update == "order":  # the pair table's near part ordered again (nl.near_stale), the list kept
-        nbrs, history = nl.order_near(sim.neighbours, state.position, state.radius, sim.history)
     elif list_update == "rebuild":
         nbrs, history = nl.rebuild(sim.neighbours, state.position, sim.history, state.walls, state.radius)
         if compact_walls:
@@ -603,8 +600,10 @@ def _steps_with_rebuilds_outside(system: System, sim: SimState, n_steps: int) ->
     def keep(s):
         return advance(system, s, "keep")[0]
 
-    def ordered(s):
-        return advance(system, s, "order")[0]
+    def ordered(s):  # the near part ordered at the next step's drifted positions, which that step recomputes
+        d = _drifted(system, s)
+        nbrs, history = nl.order_near(s.neighbours, d.position, d.radius, s.history)
+        return s.replace(neighbours=nbrs, history=history)
 
     def rebuilt(s):
         return advance(system, s, "rebuild")[0]
@@ -612,7 +611,7 @@ def _steps_with_rebuilds_outside(system: System, sim: SimState, n_steps: int) ->
     def some_steps(s):
         if nl.pairs_of(s.neighbours) is None or nl.pairs_of(s.neighbours).near is None:
             s = jax.lax.while_loop(lambda s: (s.step < end) & ~stale(s), keep, s)
-        else:  # with a near part, a third loop of the steps that order it again (the list stays a loop invariant in keep's)
+        else:  # with a near part, ordered again between steps (a loop of one pass: the list stays a loop invariant in keep's)
             s = jax.lax.while_loop(lambda s: (s.step < end) & ~stale(s) & ~near_stale(s), keep, s)
             s = jax.lax.while_loop(lambda s: (s.step < end) & ~stale(s) & near_stale(s), ordered, s)
         return jax.lax.while_loop(lambda s: (s.step < end) & stale(s), rebuilt, s)
