@@ -313,21 +313,19 @@ NEAR_SKIN = 0.125
 
 
 def _inclusive_count(flags: Array) -> Array:
-    """The running count of ``flags`` (B,) bool as int32 (the cumsum), by unrolled adds in rows of 32.
+    """The running count of ``flags`` (B,) bool as int32 (the cumsum), in rows of 512: a cumsum along each row,
+    then one of the rows' totals.
 
-    On XLA:CPU ``jnp.cumsum`` of 16,384 entries (a parallel prefix of strided slices) takes ~165 us and a
-    product with a triangular matrix goes to YNNPACK; 32 unrolled adds down the columns of (B / 32, 32) rows,
-    then the same for the rows' totals, ~80 us (measured 2026-12-24).
+    On XLA:CPU, 131,072 flags (the 31k settle's table): a flat ``jnp.cumsum`` 1.32 ms, rows of 512 0.84 ms
+    (compiled in 0.3 s); 32 unrolled adds per row were 0.44 ms but took 1.6 s to compile, which the 31k
+    settle's program paid twice (measured 2026-12-24).
     """
-    width = 32
+    width = 512
     if flags.shape[0] <= width or flags.shape[0] % width:
         return jnp.cumsum(flags, dtype=jnp.int32)
-    rows = flags.reshape(-1, width).astype(jnp.int32)
-    total, within = jnp.zeros(rows.shape[0], jnp.int32), []
-    for k in range(width):
-        total = total + rows[:, k]
-        within.append(total)
-    return (jnp.stack(within, axis=1) + (_inclusive_count(total) - total)[:, None]).reshape(-1)
+    within = jnp.cumsum(flags.reshape(-1, width).astype(jnp.int32), axis=1)
+    total = within[:, -1]
+    return (within + (jnp.cumsum(total) - total)[:, None]).reshape(-1)
 
 
 def with_near_part(table: PairTable, position: Array, near_skin) -> PairTable:

@@ -390,3 +390,11 @@ def test_a_near_part_reorders_a_blocked_table_and_changes_nothing_else(monkeypat
     assert np.isfinite(np.asarray(end_a.neighbours.pairs.near_reference)).all()  # ordered in the rollout
     np.testing.assert_allclose(end_a.state.position, end_b.state.position, rtol=0, atol=1e-15)
     np.testing.assert_allclose(g_a, g_b, rtol=1e-10, atol=1e-14 * float(np.abs(g_b).max()))
+
+
+def test_the_running_count_of_an_ordering_is_the_cumsum():
+    """neighbours._inclusive_count (rows of 512, then their totals) equals the cumsum, on whole rows and not."""
+    rng = np.random.default_rng(0)
+    for n in (131072, 3 * 512, 1000, 7):
+        flags = rng.random(n) < 0.6
+        np.testing.assert_array_equal(nl._inclusive_count(jnp.asarray(flags)), np.cumsum(flags))
