@@ -130,20 +130,12 @@ def wall_pairs(system, state: State) -> tuple[Contact, PairMaterial]:
     return c, system.materials.pair(state.material[:, None], walls.material[None, :])
 
 
-def _pair_indices(idx: Array, slot: Array) -> tuple[Array, Array, Array, Array]:
-    """(listed, i, j, s) of flat slots ``slot`` (P,): s = i K + k, j = idx[i, k]; padding (slot = N K) reads slot 0."""
-    n, k = idx.shape
-    listed = slot < n * k
-    s = jnp.where(listed, slot, 0)
-    return listed, s // k, jnp.where(listed, idx.reshape(-1)[s], 0), s
-
-
 def listed_pairs(system, state: State, idx: Array, slot: Array) -> tuple[Contact, PairMaterial]:
     """Contacts and effective materials of the pairs (i, idx[i, k]) of flat slots ``slot`` = i K + k (P,), seen from i.
 
     Slots past the end (N K) are padding.
     """
-    listed, i, j, _ = _pair_indices(idx, slot)
+    listed, i, j, _ = nl.slot_pairs(idx, slot)
     return _pairs_of(system, state, listed, i, j)
 
 
@@ -177,7 +169,7 @@ SKIP_EMPTY_BLOCKS = True
 
 def _listed_pair_model(system, state: State, idx: Array, slot: Array, history: Array, dt):
     """The model on the pairs of flat slots ``slot``: (output seen from i, torque about j or None, listed, i, j)."""
-    listed, i, j, _ = _pair_indices(idx, slot)
+    listed, i, j, _ = nl.slot_pairs(idx, slot)
     c, mat = _pairs_of(system, state, listed, i, j)
 
     def model(c, mat, history):
@@ -270,7 +262,7 @@ def _pairs_in_blocks(system, state: State, idx: Array, slot: Array, history: Arr
             return jax.lax.cond(evaluate, evaluated, lambda carry, a: (carry, empty), carry, a)
         # the blocks past the near part hold listed pairs that cannot touch: the model's outputs for them are zero,
         # as for padding (their i, j and listed flag are the table's)
-        skipped = lambda carry, a: (carry, empty[:2] + _pair_indices(idx, a[0])[:3])
+        skipped = lambda carry, a: (carry, empty[:2] + nl.slot_pairs(idx, a[0])[:3])
         return jax.lax.cond(evaluate & (a[1] * PAIR_BLOCK < near), evaluated, skipped, carry, a)
 
     none = None if alarm is None else (jnp.int32(0), jnp.int32(n))

@@ -262,10 +262,18 @@ specimens, whose few grid cells (2 x 2 x 2 for 60 spheres) hold all the particle
 rebuild a 12 s compilation and a specimen's compaction chunk 19 s (docs/design.md, "Neighbour search")."""
 
 
+def slot_pairs(idx: Array, slot: Array) -> tuple[Array, Array, Array, Array]:
+    """(listed, i, j, s) of flat slots ``slot`` (P,) of the list ``idx`` (N, K): s = i K + k, j = idx[i, k];
+    padding (slot = N K) is not listed and reads slot 0 (i = j = 0)."""
+    n, k = idx.shape
+    listed = slot < n * k
+    s = jnp.where(listed, slot, 0)
+    return listed, s // k, jnp.where(listed, idx.reshape(-1)[s], 0), s
+
+
 def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTable:
     """The :class:`PairTable` of a symmetric full list ``idx`` (N, K), padded with N, for ``capacity`` pairs."""
     n, k = idx.shape
-    flat_idx = idx.reshape(-1)
     primary = (idx < n) & (idx > jnp.arange(n, dtype=jnp.int32)[:, None])  # (N, K)
     # each primary slot's rank: the primary slots of the rows before (a cumsum over N) and of its own row before it
     # (counted slot by slot: on XLA:CPU a cumsum or a reduction along a short axis is slow, 31,250 x 16: ~1.3 ms)
@@ -283,9 +291,7 @@ def pair_table(idx: Array, capacity: int, full: Array | None = None) -> PairTabl
     overflow = jnp.any(rank >= capacity)
     slot = jnp.full(capacity + 1, n * k, jnp.int32).at[jnp.where(primary & (rank < capacity), rank, capacity)].set(
         jnp.arange(n * k, dtype=jnp.int32))[:capacity]
-    listed = slot < n * k
-    s = jnp.where(listed, slot, 0)
-    i, j = s // k, jnp.where(listed, flat_idx[s], 0)
+    listed, i, j, _ = slot_pairs(idx, slot)
     # j's slot for i: the list is symmetric, so there is one (looked for slot by slot, as above)
     row_j = idx[j]
     if k <= UNROLLED_PLACES:
@@ -346,11 +352,8 @@ def near_first(table: PairTable, idx: Array, position: Array, radius: Array, his
     the contact kernel may skip them (:func:`jaxdem.forces.interactions`). The same contacts, forces and
     history as the unordered table: only the order of the pairs and of their zero contributions changes.
     """
-    n, k = idx.shape
     p = table.capacity
-    listed = table.slot < n * k  # a prefix of the table: it is compacted
-    s = jnp.where(listed, table.slot, 0)
-    i, j = s // k, jnp.where(listed, idx.reshape(-1)[s], 0)
+    listed, i, j, _ = slot_pairs(idx, table.slot)  # listed: a prefix of the table, it is compacted
     d = position[j] - position[i]
     reach = radius[i] + radius[j] + table.near_skin
     near = listed & (dot(d, d) < reach * reach)
@@ -755,11 +758,14 @@ def _update_cells(nb: CellList, position: Array, history: Array, cell, walls=Non
     else:
         x, shape = position, None
         stale = _any_in_batch(needs_rebuild(nb, position, walls, radius))
-    rebuilt = lambda args: _rebuilt(args[0], x, shape, position, args[1], walls, radius)
-    nb, history = jax.lax.cond(stale, rebuilt, lambda args: args, (nb, history))
+    rebuilt = lambda args: _rebuilt(args[0], x, shape, position, args[1], walls, radius)  # orders a near part too
+    kept = lambda args: args
     if nb.pairs is None or nb.pairs.near is None or radius is None:
-        return nb, history
-    return jax.lax.cond(near_stale(nb, position), lambda args: order_near(args[0], position, radius, args[1]), lambda args: args, (nb, history))
+        return jax.lax.cond(stale, rebuilt, kept, (nb, history))
+    # one conditional of three branches (keep, order the near part, rebuild), so that a step copies the list once
+    ordered = lambda args: order_near(args[0], position, radius, args[1])
+    branch = jnp.where(stale, 2, jnp.where(near_stale(nb, position), 1, 0))
+    return jax.lax.switch(branch, (kept, ordered, rebuilt), (nb, history))
 
 
 def _walls_moved(nb: CellList, walls, radius) -> Array:

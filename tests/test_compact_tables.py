@@ -329,11 +329,12 @@ def test_a_table_of_several_blocks_gives_the_run_and_the_gradient_of_one_evaluat
     np.testing.assert_allclose(g_blocked, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
 
 
-def test_a_near_part_reorders_a_blocked_table_and_changes_nothing_else(monkeypatch):
+def test_a_near_part_reorders_a_blocked_table_and_changes_nothing_else(graded_rollout, monkeypatch):
     """A pair table evaluated in blocks gets a near part (neighbours.near_first: the listed pairs that can touch
     first, the blocks past them skipped until some particle has moved NEAR_SKIN x skin / 2). Through the runner
     (orderings and rebuilds between steps) and through a rollout and its gradient: the same trajectory, per-slot
-    history, energy ledger and gradient as the same blocked table without one; blocks were skipped."""
+    history and energy ledger as the same blocked table without one, blocks skipped; a rollout's trajectory, history
+    and gradient as the whole table's (the module's reference)."""
     system, state = _scene(3, n=80, seed=4, lid_speed=0.5)
     system = system.replace(track_energy=True)
     capacity = _pair(system, state, True).neighbours.pairs.capacity
@@ -370,10 +371,10 @@ def test_a_near_part_reorders_a_blocked_table_and_changes_nothing_else(monkeypat
     # the runner: orderings between steps, rebuilds, the ledger
     a, b = near, plain
     orderings, skipped = 0, False
-    for _ in range(6):
+    for _ in range(6):  # 200-step chunks: the chunk compiled above
         reference = np.asarray(a.neighbours.pairs.near_reference)
-        a, _ = jd.run(system, a, 100)
-        b, _ = jd.run(system, b, 100)
+        a, _ = jd.run(system, a, 200)
+        b, _ = jd.run(system, b, 200)
         orderings += not np.array_equal(reference, np.asarray(a.neighbours.pairs.near_reference))
         listed = int(np.sum(np.asarray(a.neighbours.pairs.slot) < a.neighbours.idx.size))
         skipped |= -(-int(a.neighbours.pairs.near) // block) < -(-listed // block)
@@ -384,12 +385,18 @@ def test_a_near_part_reorders_a_blocked_table_and_changes_nothing_else(monkeypat
     for (path, got), want in zip(jax.tree_util.tree_leaves_with_path(a.ledger), jax.tree.leaves(b.ledger)):
         np.testing.assert_allclose(got, want, rtol=1e-9, atol=1e-12 * max(float(np.abs(want).max()), 1e-30), err_msg=str(path))
 
-    # a rollout (the ordering inside the step) and its gradient
-    (_, end_a), g_a = _young_loss(system, near, steps=60)(jnp.log(system.materials.young))
-    (_, end_b), g_b = _young_loss(system, plain, steps=60)(jnp.log(system.materials.young))
-    assert np.isfinite(np.asarray(end_a.neighbours.pairs.near_reference)).all()  # ordered in the rollout
-    np.testing.assert_allclose(end_a.state.position, end_b.state.position, rtol=0, atol=1e-15)
-    np.testing.assert_allclose(g_a, g_b, rtol=1e-10, atol=1e-14 * float(np.abs(g_b).max()))
+    # a rollout (the ordering inside the step) and its gradient, against the module's whole-table reference
+    system, _, sim, whole, g_whole = graded_rollout
+    block = max(sim.neighbours.pairs.capacity // 12, 1)
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
+    near = jd.init(system, sim.state, sim.search, check=False)
+    assert near.neighbours.pairs.near is not None
+    (_, end), g_near = _young_loss(system, near)(jnp.log(system.materials.young))
+    assert np.isfinite(np.asarray(end.neighbours.pairs.near_reference)).all()  # ordered in the rollout
+    np.testing.assert_allclose(end.state.position, whole.state.position, rtol=0, atol=1e-15)
+    np.testing.assert_allclose(jd.slot_history(end), jd.slot_history(whole), rtol=0, atol=1e-18)
+    np.testing.assert_allclose(g_near, g_whole, rtol=1e-10, atol=1e-14 * float(np.abs(g_whole).max()))
 
 
 def test_the_running_count_of_an_ordering_is_the_cumsum():
