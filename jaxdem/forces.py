@@ -1,18 +1,19 @@
 """From state to forces: every contact of every particle, then the sums.
 
-One force evaluation gathers, for each particle i and each neighbour slot k,
-the pair (i, idx[i, k]); builds its :class:`~jaxdem.contact.geometry.Contact`;
-evaluates the contact model on the whole (N, K) array at once (the law is
-written for one pair and broadcasts); and sums over k. Walls are handled the
-same way on an (N, W) array. Nothing is scattered: the list is full, so the
-force on i is a row sum (Newton's third law holds because row j holds the
-mirror contact).
+Without a compact table, one force evaluation gathers, for each particle i and
+each neighbour slot k, the pair (i, idx[i, k]); builds its
+:class:`~jaxdem.contact.geometry.Contact`; evaluates the contact model on the
+whole (N, K) array at once (the law is written for one pair and broadcasts);
+and sums over k: the list is full, so the force on i is a row sum (Newton's
+third law holds because row j holds the mirror contact). Walls are handled the
+same way on an (N, W) array.
 
 With the compact pair table of a cell list (:class:`~jaxdem.neighbours.PairTable`)
-the model runs on each listed pair once, and its outputs -- seen from i for
+the model runs on each listed pair once and one scatter-add sums its forces and
+torques into both particles (:func:`_sum_over_pairs`); its outputs -- seen from i for
 i's slot, from j (force, history and dashpots reversed, the torque about j's
-centre) for j's slot -- are gathered into the same (N, K) layout, so every
-consumer (row sums, error checks, energy ledger, stress) is unchanged. The
+centre) for j's slot -- are gathered into the (N, K) layout where a consumer
+(records, error checks, energy ledger, stress) reads them. The
 tangential history is then stored per pair, (P, H) (:mod:`jaxdem.neighbours`):
 the step reads and writes it without a gather. On a
 settling 1,024-sphere pack that evaluates the kernel on ~2,700 pairs instead

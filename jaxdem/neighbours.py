@@ -133,7 +133,8 @@ _shared_rebuild_axes: tuple[str, ...] = ()
 def shared_rebuild(axis_names: tuple[str, ...]):
     """Within this context (at trace time), lists rebuild for the whole batch at once.
 
-    Under ``vmap`` the rebuild ``lax.cond`` of :func:`update` has a batched
+    Under ``vmap`` the rebuild conditional of :func:`update` (a ``lax.cond``, or
+    with a near part a ``lax.switch`` of keep / order / rebuild) has a batched
     predicate and becomes a ``select``: every member of the batch then pays a
     rebuild on *every* step. Inside ``jax.vmap(..., axis_name=name)`` traced in
     this context, the predicate is reduced over the named axes (``lax.pmax``),

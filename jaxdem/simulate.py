@@ -286,7 +286,8 @@ def _drifted(system: System, sim: SimState) -> State:
 def advance(system: System, sim: SimState, list_update: str = "auto") -> tuple[SimState, Interactions]:
     """:func:`step`, also returning the step's :class:`~jaxdem.forces.Interactions` (for measurements).
 
-    ``list_update``: ``"auto"`` rebuilds the neighbour list inside the step when it is stale (a ``lax.cond``);
+    ``list_update``: ``"auto"`` rebuilds the neighbour list inside the step when it is stale (one conditional,
+    :func:`neighbours.update`, which also orders a near part);
     ``"keep"`` and ``"rebuild"`` (non-periodic cell lists only, :func:`neighbours.split_update`) skip the
     test and keep or rebuild it, for a runner that takes the decision outside the step (:func:`_chunk`).
     """
