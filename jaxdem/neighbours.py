@@ -368,6 +368,40 @@ def near_first(table: PairTable, idx: Array, position: Array, radius: Array, his
     return table, history
 
 
+def without_near_part(nb):
+    """``nb`` with its pair table's near part removed (a list without one unchanged): for a contact model that
+    :mod:`jaxdem.forces` evaluates per slot, which reads neither the table's order nor its per-pair history."""
+    table = getattr(nb, "pairs", None)
+    if table is None or table.near is None:
+        return nb
+    return nb.replace(pairs=table.replace(near=None, near_reference=None, near_skin=None, moved_to=None))
+
+
+def near_part_like(new, old):
+    """``new`` (a reallocated list) with a near part exactly when ``old`` had one, so that a run's pytree keeps its
+    structure (a results file's checkpoint and a resumed run's template are made from the first one). A table
+    that outgrows ``forces.PAIR_BLOCKS_FROM`` is then evaluated in blocks without skipping; one that shrinks below
+    it keeps a near part that the whole-table evaluation ignores."""
+    table, before = getattr(new, "pairs", None), getattr(old, "pairs", None)
+    if table is None or before is None or (table.near is None) == (before.near is None):
+        return new
+    if table.near is not None:
+        return without_near_part(new)
+    return new.replace(pairs=with_near_part(table, jnp.full(jnp.shape(before.near_reference), jnp.inf, before.near_reference.dtype),
+                                            before.near_skin))
+
+
+def forget_near(nb):
+    """``nb`` with its near part (if any) marked not ordered: every block evaluated until it is ordered again.
+    For a caller that changes the particles' radii, which the ordering's gaps were measured with
+    (:func:`near_stale` watches displacements only): ``jaxdem.specimen.compact``'s radius expansion."""
+    table = getattr(nb, "pairs", None)
+    if table is None or table.near is None:
+        return nb
+    return nb.replace(pairs=table.replace(near=jnp.asarray(table.capacity, jnp.int32),
+                                          near_reference=jnp.full_like(table.near_reference, jnp.inf)))
+
+
 def near_stale(nb, position: Array) -> Array:
     """Whether a list's pair table has a near part that :func:`near_first` must order again at ``position``: some
     particle has moved the table's ``near_skin`` / 2 since the last ordering (one predicate for the batch inside

@@ -184,7 +184,10 @@ def init(system: System, state: State, search: nl.NeighbourSearch | None = None,
     dim = state.dim
     width = system.model.history_width(dim)  # dim for Hertz/linear x Mindlin/Coulomb (contact.model)
     pairs = nl.pairs_of(nbrs)
-    rows = (pairs.capacity,) if compact_pairs(system, state, pairs) else nbrs.idx.shape  # the layout: see SimState.history
+    compact = compact_pairs(system, state, pairs)
+    if not compact:  # a model evaluated per slot reads neither the table's order nor a per-pair history
+        nbrs = nl.without_near_part(nbrs)
+    rows = (pairs.capacity,) if compact else nbrs.idx.shape  # the layout: see SimState.history
     history = jnp.zeros(rows + (width,), state.position.dtype)
     table = nl.walls_of(nbrs)
     wall_rows = None if state.walls is None else (table.capacity,) if table is not None else (state.count, state.walls.count)
@@ -695,6 +698,7 @@ def reallocate(sim: SimState, extra_capacity: int, extra_pairs: int = 0, extra_w
             grow[k] = max(a.capacity - b.capacity, 0)
     if any(grow):
         new = allocate(extra_capacity + grow[0], extra_pairs + grow[1], extra_walls + grow[2], extra_cells + grow[3])
+    new = nl.near_part_like(new, old)  # the run's pytree keeps its structure (checkpoints, a resumed run's template)
     history = jax.jit(nl.carry_history)(sim.neighbours, new, sim.history)
     wall_history = sim.wall_history
     if wall_history is not None:

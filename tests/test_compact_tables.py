@@ -405,3 +405,41 @@ def test_the_running_count_of_an_ordering_is_the_cumsum():
     for n in (131072, 3 * 512, 1000, 7):
         flags = rng.random(n) < 0.6
         np.testing.assert_array_equal(nl._inclusive_count(jnp.asarray(flags)), np.cumsum(flags))
+
+
+def test_a_near_part_only_where_it_is_read_kept_through_reallocations_and_reset_by_new_radii(monkeypatch):
+    """A model evaluated per slot (a rolling law: (N, K, H) history) gets no near part and runs; a reallocated list
+    has a near part exactly when the list it replaces had one (the run's pytree keeps its structure: checkpoints
+    and a resumed run's template are made from the first); new radii mark the near part not ordered."""
+    system, state = _scene(3, n=80, seed=4, lid_speed=0.5)
+    capacity = _pair(system, state, True).neighbours.pairs.capacity
+    block = max(capacity // 16, 1)
+    monkeypatch.setattr(forces, "PAIR_BLOCK", block)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)
+    rolling = system.replace(model=jd.ContactModel(jd.Hertz(), jd.Mindlin(), jd.RollingSpring(friction=jnp.asarray(0.1),
+                                                                                            stiffness_ratio=jnp.asarray(0.5))))
+    sim = _pair(rolling, state, True)
+    assert sim.history.ndim == 3 and sim.neighbours.pairs.near is None
+    ran, _ = jd.run(rolling, sim, 20)  # traced near_first on the per-slot history before
+    assert np.isfinite(np.asarray(ran.state.position)).all() and ran.neighbours.pairs.near is None
+
+    near = _pair(system, state, True)
+    assert near.neighbours.pairs.near is not None
+    grown = simulate.reallocate(near, 0, extra_pairs=capacity)
+    assert grown.neighbours.pairs.capacity > capacity and grown.neighbours.pairs.near is not None
+    assert jax.tree.structure(grown) == jax.tree.structure(near)
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 10 * capacity)  # a whole table now: allocated without a near part
+    small = _pair(system, state, True)
+    assert small.neighbours.pairs.near is None
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * block)  # the reallocation would now give it one
+    grown = simulate.reallocate(small, 0, extra_pairs=capacity)
+    assert grown.neighbours.pairs.near is None and jax.tree.structure(grown) == jax.tree.structure(small)
+
+    # radii that grow close the gaps the ordering measured: the compaction's radius steps forget the ordering
+    from jaxdem.specimen import compact
+    ordered, _ = nl.near_first(near.neighbours.pairs, near.neighbours.idx, near.state.position, near.state.radius, near.history)
+    assert int(ordered.near) < ordered.capacity
+    sim = compact._with_radii(near.replace(neighbours=near.neighbours.replace(pairs=ordered)), compact._scaled(near.state, 1.01))
+    assert int(sim.neighbours.pairs.near) == ordered.capacity and np.isinf(np.asarray(sim.neighbours.pairs.near_reference)).all()
+    np.testing.assert_array_equal(sim.neighbours.pairs.moved_to, ordered.moved_to)
+    np.testing.assert_allclose(sim.state.radius, 1.01 * near.state.radius, rtol=1e-15)

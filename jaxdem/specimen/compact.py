@@ -48,7 +48,7 @@ import numpy as np
 
 from ..contact.geometry import dot
 from ..forces import interactions
-from ..neighbours import NeighbourSearch
+from ..neighbours import NeighbourSearch, forget_near
 from ..simulate import SimState, System, init, reallocate, run, slot_history, wall_slot_history
 from ..state import State
 from .generate import solid_volume
@@ -81,6 +81,13 @@ def state_solid_volume(state) -> float:
     """Volume (spheres, also in a 2D plane) or area (2D disks) of a State's particles
     (:func:`jaxdem.specimen.generate.solid_volume` takes radii and a dimension)."""
     return solid_volume(state.radius, _size_exponent(state))
+
+
+def _with_radii(sim, scaled: State):
+    """``sim`` with the radii, masses and inertias of ``scaled``; a pair table's near part, ordered with the old
+    radii' gaps, is marked not ordered (:func:`jaxdem.neighbours.forget_near`)."""
+    state = sim.state.replace(radius=scaled.radius, mass=scaled.mass, inertia=scaled.inertia)
+    return sim.replace(state=state, neighbours=forget_near(sim.neighbours))
 
 
 def _scaled(state, factor: float):
@@ -186,7 +193,7 @@ def expand_radii(system: System, state: State, lower, upper, porosity: float, st
     for stage in range(1, stages + 1):
         s = final ** (stage / stages)
         scaled = _scaled(state.replace(radius=r0, mass=m0, inertia=i0), s)
-        sim = sim.replace(state=sim.state.replace(radius=scaled.radius, mass=scaled.mass, inertia=scaled.inertia))
+        sim = _with_radii(sim, scaled)
         sim = _relax(system, sim, relax_steps, freeze_every)
     report = _report(system, sim, volume, lower, upper, final)
     for _ in range(settle_rounds):
@@ -221,7 +228,7 @@ def expand_to_stress(system: System, state: State, lower, upper, stress: float, 
 
     def at(sim, factor):
         scaled = _scaled(base, factor)
-        sim = sim.replace(state=sim.state.replace(radius=scaled.radius, mass=scaled.mass, inertia=scaled.inertia))
+        sim = _with_radii(sim, scaled)
         report = _report(system, _relax(system, sim, relax_steps, freeze_every), volume, lower, upper, factor)
         for _ in range(settle_rounds):  # judge the stress of an equilibrated assembly only
             if report.unbalanced_force_ratio < ratio_tolerance:
