@@ -394,12 +394,24 @@ def near_part_like(new, old):
 def forget_near(nb):
     """``nb`` with its near part (if any) marked not ordered: every block evaluated until it is ordered again.
     For a caller that changes the particles' radii, which the ordering's gaps were measured with
-    (:func:`near_stale` watches displacements only): ``jaxdem.specimen.compact``'s radius expansion."""
+    (:func:`near_stale` watches displacements only; :func:`radii_changed`)."""
     table = getattr(nb, "pairs", None)
     if table is None or table.near is None:
         return nb
     return nb.replace(pairs=table.replace(near=jnp.asarray(table.capacity, jnp.int32),
                                           near_reference=jnp.full_like(table.near_reference, jnp.inf)))
+
+
+def radii_changed(nb):
+    """``nb`` after the particles' radii have changed (``jaxdem.specimen.compact``'s expansion stages): the wall
+    table's gaps and the near part's were measured with the old radii, and the rebuild test watches displacements
+    only, so a non-periodic :class:`CellList` is marked for a rebuild at the next step (its reference positions
+    set to inf: :func:`needs_rebuild` holds; the rebuild orders the near part) and any other list's near part is
+    marked not ordered (:func:`forget_near`). The pair search's cutoff (``reach``, fixed at allocation) does not
+    depend on the radii: a list allocated for the largest radii stays valid."""
+    if isinstance(nb, CellList) and not nb.periodic:
+        nb = nb.replace(reference_position=jnp.full_like(nb.reference_position, jnp.inf))
+    return forget_near(nb)
 
 
 def near_stale(nb, position: Array) -> Array:

@@ -410,7 +410,8 @@ def test_the_running_count_of_an_ordering_is_the_cumsum():
 def test_a_near_part_only_where_it_is_read_kept_through_reallocations_and_reset_by_new_radii(monkeypatch):
     """A model evaluated per slot (a rolling law: (N, K, H) history) gets no near part and runs; a reallocated list
     has a near part exactly when the list it replaces had one (the run's pytree keeps its structure: checkpoints
-    and a resumed run's template are made from the first); new radii mark the near part not ordered."""
+    and a resumed run's template are made from the first); new radii mark the list for a rebuild (its wall table's
+    and near part's gaps were measured with the old ones) and the near part not ordered."""
     system, state = _scene(3, n=80, seed=4, lid_speed=0.5)
     capacity = _pair(system, state, True).neighbours.pairs.capacity
     block = max(capacity // 16, 1)
@@ -435,7 +436,8 @@ def test_a_near_part_only_where_it_is_read_kept_through_reallocations_and_reset_
     grown = simulate.reallocate(small, 0, extra_pairs=capacity)
     assert grown.neighbours.pairs.near is None and jax.tree.structure(grown) == jax.tree.structure(small)
 
-    # radii that grow close the gaps the ordering measured: the compaction's radius steps forget the ordering
+    # radii that grow close the gaps the wall table and the ordering measured: a compaction's radius step marks the
+    # list for a rebuild at the next step (which orders the near part again) and the near part not ordered
     from jaxdem.specimen import compact
     ordered, _ = nl.near_first(near.neighbours.pairs, near.neighbours.idx, near.state.position, near.state.radius, near.history)
     assert int(ordered.near) < ordered.capacity
@@ -443,3 +445,8 @@ def test_a_near_part_only_where_it_is_read_kept_through_reallocations_and_reset_
     assert int(sim.neighbours.pairs.near) == ordered.capacity and np.isinf(np.asarray(sim.neighbours.pairs.near_reference)).all()
     np.testing.assert_array_equal(sim.neighbours.pairs.moved_to, ordered.moved_to)
     np.testing.assert_allclose(sim.state.radius, 1.01 * near.state.radius, rtol=1e-15)
+    assert bool(nl.needs_rebuild(sim.neighbours, sim.state.position, sim.state.walls, sim.state.radius))
+    assert not bool(nl.needs_rebuild(near.neighbours, near.state.position, near.state.walls, near.state.radius))
+    stepped = simulate.step(system, sim)
+    assert np.isfinite(np.asarray(stepped.neighbours.reference_position)).all()  # rebuilt at the new radii
+    assert int(stepped.neighbours.pairs.near) < stepped.neighbours.pairs.capacity  # and ordered

@@ -48,7 +48,7 @@ import numpy as np
 
 from ..contact.geometry import dot
 from ..forces import interactions
-from ..neighbours import NeighbourSearch, forget_near
+from ..neighbours import NeighbourSearch, radii_changed
 from ..simulate import SimState, System, init, reallocate, run, slot_history, wall_slot_history
 from ..state import State
 from .generate import solid_volume
@@ -84,10 +84,10 @@ def state_solid_volume(state) -> float:
 
 
 def _with_radii(sim, scaled: State):
-    """``sim`` with the radii, masses and inertias of ``scaled``; a pair table's near part, ordered with the old
-    radii' gaps, is marked not ordered (:func:`jaxdem.neighbours.forget_near`)."""
+    """``sim`` with the radii, masses and inertias of ``scaled``; the list rebuilt at the next step (its wall table
+    and near part measured gaps with the old radii: :func:`jaxdem.neighbours.radii_changed`)."""
     state = sim.state.replace(radius=scaled.radius, mass=scaled.mass, inertia=scaled.inertia)
-    return sim.replace(state=state, neighbours=forget_near(sim.neighbours))
+    return sim.replace(state=state, neighbours=radii_changed(sim.neighbours))
 
 
 def _scaled(state, factor: float):
