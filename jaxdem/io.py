@@ -179,7 +179,8 @@ def _static(sim) -> np.ndarray:
 
 def restore(template, arrays: dict[str, np.ndarray], static: np.ndarray):
     """A SimState with the structure of ``template`` (made by :func:`jaxdem.init` for the
-    same scene) and the leaves of a checkpoint."""
+    same scene) and the leaves of a checkpoint; the pair table's near part as the checkpoint has it (it depends on
+    the backend that allocated the table, so a run can resume on another)."""
     import dataclasses
 
     import jax
@@ -192,6 +193,16 @@ def restore(template, arrays: dict[str, np.ndarray], static: np.ndarray):
     elif hasattr(nbrs, "max_occupancy"):
         nbrs = dataclasses.replace(nbrs, max_occupancy=int(static[0]), cell_list_capacity=None if static[1] < 0 else int(static[1]))
         template = template.replace(neighbours=nbrs)
+    table = getattr(template.neighbours, "pairs", None)
+    if table is not None:  # a pair table's near part depends on the backend that allocated it: the checkpoint's decides
+        from . import neighbours as nl
+
+        if "neighbours/pairs/near" in arrays and table.near is None:
+            reference = arrays["neighbours/pairs/near_reference"]
+            table = nl.with_near_part(table, np.zeros(reference.shape, reference.dtype), arrays["neighbours/pairs/near_skin"])
+            template = template.replace(neighbours=template.neighbours.replace(pairs=table))
+        elif "neighbours/pairs/near" not in arrays and table.near is not None:
+            template = template.replace(neighbours=nl.without_near_part(template.neighbours))
     flat, treedef = jax.tree_util.tree_flatten_with_path(template)
     wanted = {jax.tree_util.keystr(path).lstrip(".").replace(".", "/") for path, _ in flat}
     extra = sorted(set(arrays) - wanted)

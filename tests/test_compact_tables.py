@@ -450,3 +450,26 @@ def test_a_near_part_only_where_it_is_read_kept_through_reallocations_and_reset_
     stepped = simulate.step(system, sim)
     assert np.isfinite(np.asarray(stepped.neighbours.reference_position)).all()  # rebuilt at the new radii
     assert int(stepped.neighbours.pairs.near) < stepped.neighbours.pairs.capacity  # and ordered
+
+
+def test_a_checkpoint_restores_with_the_near_part_it_was_written_with(monkeypatch):
+    """io.restore takes the near part from the checkpoint (whether a table gets one depends on the backend that
+    allocated it): an ordered table with one into a template without, and one without into a template with."""
+    from jaxdem import io
+
+    system, state = _scene(3, n=80, seed=4, lid_speed=0.5)
+    capacity = _pair(system, state, True).neighbours.pairs.capacity
+    monkeypatch.setattr(forces, "PAIR_BLOCK", max(capacity // 16, 1))
+    monkeypatch.setattr(forces, "PAIR_BLOCKS_FROM", 2 * max(capacity // 16, 1))
+    near = _pair(system, state, True)
+    nbrs, history = nl.order_near(near.neighbours, near.state.position + 1e-6, near.state.radius, near.history)
+    near = near.replace(neighbours=nbrs, history=history)
+    assert int(near.neighbours.pairs.near) < capacity and not np.array_equal(near.neighbours.pairs.moved_to, np.arange(capacity))
+    monkeypatch.setattr(nl, "NEAR_SKIN", None)
+    plain = _pair(system, state, True)
+    assert plain.neighbours.pairs.near is None
+    for written, template in ((near, plain), (plain, near)):
+        restored = io.restore(template, io._leaves(written), io._static(written))
+        assert jax.tree.structure(restored) == jax.tree.structure(written)
+        for (key, a), b in zip(jax.tree_util.tree_leaves_with_path(restored), jax.tree.leaves(written)):
+            np.testing.assert_array_equal(a, b, err_msg=jax.tree_util.keystr(key))
