@@ -198,8 +198,7 @@ def restore(template, arrays: dict[str, np.ndarray], static: np.ndarray):
         from . import neighbours as nl
 
         if "neighbours/pairs/near" in arrays and table.near is None:
-            reference = arrays["neighbours/pairs/near_reference"]
-            table = nl.with_near_part(table, np.zeros(reference.shape, reference.dtype), arrays["neighbours/pairs/near_skin"])
+            table = nl.with_near_part(table, arrays["neighbours/pairs/near_reference"], arrays["neighbours/pairs/near_skin"])
             template = template.replace(neighbours=template.neighbours.replace(pairs=table))
         elif "neighbours/pairs/near" not in arrays and table.near is not None:
             template = template.replace(neighbours=nl.without_near_part(template.neighbours))

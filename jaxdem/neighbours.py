@@ -387,8 +387,7 @@ def near_part_like(new, old):
         return new
     if table.near is not None:
         return without_near_part(new)
-    return new.replace(pairs=with_near_part(table, jnp.full(jnp.shape(before.near_reference), jnp.inf, before.near_reference.dtype),
-                                            before.near_skin))
+    return new.replace(pairs=with_near_part(table, before.near_reference, before.near_skin))  # not ordered yet
 
 
 def forget_near(nb):
